@@ -1,0 +1,1 @@
+"""depthstream.data.formats."""
