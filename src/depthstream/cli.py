@@ -1,0 +1,214 @@
+"""``depthstream <command>``: parse arguments, build a config, call the library. No logic here.
+
+User errors (a missing file, a bad config value, a corrupt dataset file) print one
+sentence and exit with status 2; there is no traceback for them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EPILOGS = {
+    "synth": """examples:
+  depthstream synth --scene driving --out data/kitti_synth --sequences 3 --frames 40 --height 192 --width 640
+  depthstream synth --scene driving --out data/kitti_synth --stereo2015      # also a KITTI 2015 stereo tree
+  depthstream synth --scene endoscopy --out data/scared_synth --sequences 2 --frames 60 --height 256 --width 320""",
+    "train": """examples:
+  depthstream train --config configs/quickstart.yaml data.root=data/kitti_synth
+  depthstream train --config configs/baseline_resnet18.yaml data.root=/data/kitti optim.lr=2e-4 train.epochs=10
+  depthstream train --config configs/quickstart.yaml --resume          # continue from last.pt""",
+    "evaluate": """examples:
+  depthstream evaluate runs/quickstart/best.pt --data data/kitti_synth
+  depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen --depth-source velodyne --crop garg
+  depthstream evaluate runs/x/best.pt --data /data/kitti --median-scaling    # self-supervised models""",
+    "predict": """examples:
+  depthstream predict runs/quickstart/best.pt frame.png
+  depthstream predict runs/quickstart/best.pt frames/ --raw png16
+  depthstream predict runs/quickstart/best.pt drive.mp4 --out drive_depth""",
+    "quickstart": """examples:
+  depthstream quickstart                      # render, train ~5 min on the CPU, evaluate, write a video
+  depthstream quickstart --out /tmp/qs train.epochs=2""",
+    "benchmark": """examples:
+  depthstream benchmark                       # ResNet-18 U-Net at 192x640: ms/frame per inference path
+  depthstream benchmark --height 96 --width 320 --repeats 5""",
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="depthstream",
+        description="Learn dense depth from monocular video and turn it into 3D.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="<command>")
+
+    def add(name: str, help_text: str) -> argparse.ArgumentParser:
+        return sub.add_parser(
+            name, help=help_text, description=help_text, epilog=EPILOGS.get(name),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+
+    p = add("synth", "Render synthetic scenes into the real KITTI / SCARED on-disk layouts.")
+    p.add_argument("--scene", choices=["driving", "endoscopy"], default="driving")
+    p.add_argument("--out", required=True, help="output folder (the dataset root)")
+    p.add_argument("--sequences", type=int, default=3)
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--height", type=int, default=192)
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
+    p.add_argument("--stereo2015", action="store_true", help="driving: also write a KITTI stereo 2015 tree")
+    p.add_argument("--no-velodyne", action="store_true", help="driving: skip the simulated LiDAR scans")
+
+    p = add("train", "Train a model from a YAML config with key=value overrides.")
+    p.add_argument("--config", help="YAML config file (see configs/)")
+    p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. optim.lr=2e-4")
+    p.add_argument("--resume", action="store_true", help="continue from last.pt in train.out_dir")
+
+    p = add("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.")
+    p.add_argument("checkpoint")
+    p.add_argument("--data", required=True, help="dataset root")
+    p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared"])
+    p.add_argument("--split", default="test")
+    p.add_argument("--split-dir", default=None, help="folder with <split>_files.txt (default: <data>/splits)")
+    p.add_argument("--depth-source", default="proj_depth", choices=["proj_depth", "velodyne", "dense"])
+    p.add_argument("--crop", default="garg", choices=["garg", "eigen", "none"])
+    p.add_argument("--min-depth", type=float, default=1e-3)
+    p.add_argument("--max-depth", type=float, default=80.0)
+    p.add_argument("--median-scaling", action="store_true")
+    p.add_argument("--online", action="store_true", help="run whole test sequences frame by frame (recurrent models)")
+    p.add_argument("--out", default=None, help="where to write metrics.json / metrics.md (default: beside the checkpoint)")
+    p.add_argument("--device", default="auto")
+
+    p = add("predict", "Predict depth for an image, a folder of images or a video.")
+    p.add_argument("checkpoint")
+    p.add_argument("input")
+    p.add_argument("--out", default=None, help="output folder (default: <input>_depth beside the input)")
+    p.add_argument("--raw", default="npy", choices=["npy", "png16"], help="raw depth format")
+    p.add_argument("--fps", type=float, default=10.0, help="frame rate of a written video")
+    p.add_argument("--device", default="auto")
+
+    p = add("benchmark", "Time the depth network's inference paths on this machine.")
+    p.add_argument("--height", type=int, default=192)
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--encoder", default="resnet18")
+
+    p = add("quickstart", "The main job on built-in data: render, train, evaluate, write a depth video.")
+    p.add_argument("--out", default="quickstart_out", help="where data, run and outputs go")
+    p.add_argument("overrides", nargs="*", help="key=value overrides of configs/quickstart.yaml")
+    return parser
+
+
+def _synth(args: argparse.Namespace) -> None:
+    from depthstream.data.synth import synthesize
+
+    for name in ("sequences", "frames", "height", "width"):
+        if getattr(args, name) <= 0:
+            raise ValueError(f"--{name} must be a positive number.")
+    root = synthesize(
+        scene=args.scene, out=args.out, sequences=args.sequences, frames=args.frames,
+        height=args.height, width=args.width, seed=args.seed, device=args.device,
+        stereo2015=args.stereo2015, velodyne=not args.no_velodyne, progress=True,
+    )
+    print(f"wrote {args.scene} dataset to {root}")
+
+
+def _train(args: argparse.Namespace) -> None:
+    from depthstream.config import load_config
+    from depthstream.training.run import train_experiment
+
+    cfg = load_config(args.config, args.overrides)
+    run_dir = train_experiment(cfg, resume=args.resume)
+    print(f"run written to {run_dir} (config.yaml, last.pt, best.pt, metrics.json, tb/)")
+
+
+def _evaluate(args: argparse.Namespace) -> None:
+    from depthstream.config import EvalConfig
+    from depthstream.data.formats import open_layout
+    from depthstream.evaluation.runner import evaluate_offline, evaluate_online, write_report
+    from depthstream.inference.predictor import DepthPredictor
+
+    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device)
+    layout = open_layout(args.format, args.data, depth_source=args.depth_source, split_dir=args.split_dir)
+    cfg = EvalConfig(
+        min_depth=args.min_depth, max_depth=args.max_depth, crop=args.crop,
+        median_scaling=args.median_scaling, split=args.split,
+    )
+    entries = layout.split(args.split)
+    if args.online or predictor.stateful:
+        from depthstream.inference.streaming import Streamer
+
+        streamer = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device)
+        sequences = sorted({e.sequence for e in entries})
+        frames: dict[str, set[int]] = {}
+        for e in entries:
+            frames.setdefault(e.sequence, set()).add(e.frame)
+        report = evaluate_online(streamer.step, streamer.reset, layout, sequences, cfg, frames, progress=True)
+    else:
+        report = evaluate_offline(predictor.predict, layout, entries, cfg, progress=True)
+    out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"eval_{args.split}"
+    write_report(report, out)
+    print(report.markdown())
+    print(f"metrics written to {report.json_path} and {report.markdown_path}")
+
+
+def _predict(args: argparse.Namespace) -> None:
+    from depthstream.inference.predictor import DepthPredictor, predict_path
+
+    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device)
+    outputs = predict_path(predictor, args.input, args.out, raw_format=args.raw, video_fps=args.fps)
+    where = outputs.video or (outputs.colour[0].parent if outputs.colour else outputs.raw[0].parent)
+    print(f"wrote {len(outputs.raw)} depth map(s): colour-mapped to {where}, raw ({args.raw}) to {outputs.raw[0].parent}")
+
+
+def _benchmark(args: argparse.Namespace) -> None:
+    from depthstream.inference.speed import print_inference_table
+
+    print_inference_table(height=args.height, width=args.width, repeats=args.repeats, encoder=args.encoder)
+
+
+def _quickstart(args: argparse.Namespace) -> None:
+    from depthstream.quickstart import run_quickstart
+
+    run_quickstart(args.out, overrides=args.overrides)
+
+
+COMMANDS = {
+    "synth": _synth,
+    "train": _train,
+    "evaluate": _evaluate,
+    "predict": _predict,
+    "benchmark": _benchmark,
+    "quickstart": _quickstart,
+}
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from depthstream.config import ConfigError
+    from depthstream.data.formats.base import DataFormatError
+    from depthstream.training.checkpoint import CheckpointError
+    from depthstream.training.trainer import NonFiniteLossError
+
+    return (ConfigError, DataFormatError, CheckpointError, NonFiniteLossError, FileNotFoundError, KeyError, ValueError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``depthstream`` console script."""
+    args = _parser().parse_args(argv)
+    try:
+        COMMANDS[args.command](args)
+    except _user_errors() as err:
+        message = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
+        print(f"depthstream {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"depthstream {args.command}: interrupted; a training run resumes with --resume.", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""Prediction on images, folders and videos from a trained checkpoint, with no config file.
+
+>>> predictor = DepthPredictor.from_checkpoint("runs/quickstart/best.pt")   # doctest: +SKIP
+>>> depth = predictor.predict(np.asarray(PIL.Image.open("frame.png")))      # (H, W) metres
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+
+from depthstream.models.depth_net import DepthNet
+from depthstream.training.checkpoint import load_checkpoint
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
+
+
+def to_tensor_image(image: np.ndarray | Image.Image | torch.Tensor) -> torch.Tensor:
+    """``(H, W, 3)`` uint8 / PIL / ``(3, H, W)`` float tensor → ``(1, 3, H, W)`` float in [0, 1]."""
+    if isinstance(image, torch.Tensor):
+        x = image.float()
+        if x.dim() == 3:
+            x = x.unsqueeze(0)
+        return x
+    if isinstance(image, Image.Image):
+        image = np.asarray(image.convert("RGB"))
+    array = np.asarray(image)
+    if array.ndim == 2:
+        array = np.repeat(array[..., None], 3, axis=2)
+    if array.ndim != 3 or array.shape[2] not in (3, 4):
+        raise ValueError(f"expected an RGB image of shape (H, W, 3), got {array.shape}.")
+    array = array[..., :3]
+    x = torch.from_numpy(np.ascontiguousarray(array)).permute(2, 0, 1).float()
+    if array.dtype == np.uint8:
+        x = x / 255.0
+    return x.unsqueeze(0)
+
+
+class DepthPredictor:
+    """A trained depth network with its input size: images in, metric depth out.
+
+    Args:
+        model: the network.
+        input_size: ``(H, W)`` the network was trained at; inputs are resized to it and the
+            depth is resized back to the input's resolution.
+        device: ``"auto"`` picks CUDA when available.
+    """
+
+    def __init__(self, model: DepthNet, input_size: tuple[int, int], device: str = "auto"):
+        from depthstream.training.trainer import select_device
+
+        self.device = select_device(device)
+        self.model = model.to(self.device).eval()
+        self.input_size = (int(input_size[0]), int(input_size[1]))
+        self.stateful = bool(getattr(getattr(model, "bottleneck", None), "stateful", False))
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str = "auto") -> DepthPredictor:
+        """Load a checkpoint written by ``depthstream train`` (``best.pt`` or ``last.pt``)."""
+        ckpt = load_checkpoint(path)
+        model = DepthNet.from_checkpoint_payload(ckpt, source=str(path))
+        size = ckpt.get("input_size") or [192, 640]
+        return cls(model, (size[0], size[1]), device=device)
+
+    def _prepare(self, image: Any) -> tuple[torch.Tensor, tuple[int, int]]:
+        x = to_tensor_image(image).to(self.device)
+        original = (x.shape[-2], x.shape[-1])
+        if original != self.input_size:
+            x = F.interpolate(x, size=self.input_size, mode="bilinear", align_corners=False, antialias=True)
+        return x, original
+
+    @torch.inference_mode()
+    def predict(self, image: np.ndarray | Image.Image | torch.Tensor, state: Any = None, return_state: bool = False):
+        """Metric depth ``(H, W)`` float32 at the resolution of ``image``.
+
+        For a recurrent model pass the previous call's state (``return_state=True``) to
+        stream; :class:`depthstream.inference.streaming.Streamer` does this for you.
+        """
+        x, original = self._prepare(image)
+        out = self.model(x, state) if self.stateful else self.model(x)
+        depth = out["depth"]
+        if original != self.input_size:
+            depth = F.interpolate(depth, size=original, mode="bilinear", align_corners=False)
+        result = depth[0, 0].float().cpu().numpy()
+        return (result, out.get("state")) if return_state else result
+
+
+# ------------------------------------------------------------------------- files in, files out
+
+
+@dataclass
+class PredictionOutputs:
+    """What :func:`predict_path` wrote."""
+
+    colour: list[Path]
+    raw: list[Path]
+    video: Path | None = None
+
+
+def iter_input_frames(path: Path) -> Iterator[tuple[str, np.ndarray]]:
+    """``(name, (H, W, 3) uint8)`` for an image, every image of a folder (sorted), or a video's frames."""
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise FileNotFoundError(f"folder '{path}' holds no images ({', '.join(IMAGE_SUFFIXES)}).")
+        for file in files:
+            yield file.stem, _read_rgb(file)
+    elif path.suffix.lower() in VIDEO_SUFFIXES:
+        import imageio.v3 as iio
+
+        if not path.is_file():
+            raise FileNotFoundError(f"video '{path}' does not exist.")
+        try:
+            for i, frame in enumerate(iio.imiter(path, plugin="FFMPEG")):
+                yield f"{i:06d}", np.asarray(frame)[..., :3]
+        except (OSError, RuntimeError) as err:
+            raise ValueError(f"video '{path}' could not be decoded ({err}).") from None
+    elif path.suffix.lower() in IMAGE_SUFFIXES:
+        yield path.stem, _read_rgb(path)
+    else:
+        raise FileNotFoundError(f"input '{path}' is not an image, a folder of images or a video file.")
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise FileNotFoundError(f"image '{path}' does not exist.")
+    try:
+        with Image.open(path) as img:
+            return np.asarray(img.convert("RGB"))
+    except OSError as err:
+        raise ValueError(f"image '{path}' could not be read ({err}).") from None
+
+
+def predict_path(
+    predictor: DepthPredictor,
+    source: str | Path,
+    out_dir: str | Path | None = None,
+    raw_format: str = "npy",
+    video_fps: float = 10.0,
+    progress: bool = True,
+) -> PredictionOutputs:
+    """Predict depth for an image, a folder or a video and write the results.
+
+    Writes, into ``out_dir`` (default: ``<input>_depth`` beside the input): a colour-mapped
+    PNG per frame (``<name>_depth.png``) — or, for a video, one MP4 of input beside depth —
+    and the raw metric depth per frame as ``.npy`` (float32) or 16-bit PNG (depth × 256,
+    the KITTI convention). Recurrent models stream a video or folder frame by frame
+    carrying their state.
+    """
+    from depthstream.viz import colorize_depth, side_by_side, write_depth_png16, write_video
+
+    if raw_format not in ("npy", "png16"):
+        raise ValueError(f"raw format must be 'npy' or 'png16', got {raw_format!r}.")
+    source = Path(source)
+    if not source.exists():
+        raise FileNotFoundError(f"input '{source}' does not exist.")
+    is_video = source.is_file() and source.suffix.lower() in VIDEO_SUFFIXES
+    out = Path(out_dir) if out_dir is not None else source.parent / f"{source.stem}_depth"
+    out.mkdir(parents=True, exist_ok=True)
+    outputs = PredictionOutputs(colour=[], raw=[])
+    frames = iter_input_frames(source)
+    if progress:
+        from tqdm.auto import tqdm
+
+        frames = tqdm(frames, desc="predict", unit="frame", leave=False)
+    state = None
+    video_frames: list[np.ndarray] = []
+    for name, rgb in frames:
+        if predictor.stateful:
+            depth, state = predictor.predict(rgb, state=state, return_state=True)
+        else:
+            depth = predictor.predict(rgb)
+        colour = colorize_depth(depth)
+        if is_video:
+            video_frames.append(side_by_side([rgb, colour]))
+        else:
+            path = out / f"{name}_depth.png"
+            Image.fromarray(colour).save(path)
+            outputs.colour.append(path)
+        if raw_format == "npy":
+            raw_path = out / f"{name}_depth.npy"
+            np.save(raw_path, depth.astype(np.float32))
+        else:
+            raw_path = out / f"{name}_depth16.png"
+            write_depth_png16(raw_path, depth)
+        outputs.raw.append(raw_path)
+    if is_video:
+        outputs.video = out / f"{source.stem}_depth.mp4"
+        write_video(video_frames, outputs.video, fps=video_fps)
+    return outputs

@@ -1,0 +1,114 @@
+"""The supervised objective: depth regression against ground truth (LiDAR or dense).
+
+The recurrent-attention paper's baseline: masked L1 (or berHu / L2) on valid ground truth
+plus 0.001 × edge-aware smoothness of mean-normalised inverse depth (eq. 2). Clip batches
+(``(B, T, 3, H, W)``, for recurrent models) are run frame by frame carrying the state and
+scored on every frame.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from depthstream.config import EvalConfig, ModelConfig, ObjectiveConfig
+from depthstream.data import sample as keys
+from depthstream.losses.supervised import supervised_depth_loss
+from depthstream.models.depth_net import disp_to_depth
+
+
+def forward_frames(model: nn.Module, images: Tensor) -> dict[str, Any]:
+    """Run ``model`` on ``(B, 3, H, W)`` frames, or on ``(B, T, 3, H, W)`` clips frame by frame
+    carrying the recurrent state; clip outputs are flattened to ``B·T`` in time-major-within-batch
+    order ``(b, t) → b·T + t``, matching :func:`flatten_clip`."""
+    if images.dim() == 4:
+        return model(images)
+    b, t = images.shape[:2]
+    state = None
+    per_step = []
+    for i in range(t):
+        out = model(images[:, i], state)
+        state = out.get("state")
+        per_step.append(out)
+    disp = [torch.stack([o["disp"][s] for o in per_step], dim=1).flatten(0, 1) for s in range(len(per_step[0]["disp"]))]
+    depth = torch.stack([o["depth"] for o in per_step], dim=1).flatten(0, 1)
+    return {"disp": disp, "depth": depth, "state": state}
+
+
+def flatten_clip(x: Tensor) -> Tensor:
+    """``(B, T, ...)`` → ``(B·T, ...)``; frames pass through unchanged."""
+    return x.flatten(0, 1)
+
+
+class SupervisedObjective:
+    """Masked depth loss + edge-aware smoothness over every decoder scale."""
+
+    def __init__(self, objective: ObjectiveConfig, model: ModelConfig):
+        self.loss_name = objective.depth_loss
+        self.smoothness_weight = objective.smoothness_weight
+        self.min_depth = model.min_depth
+        self.max_depth = model.max_depth
+
+    def __call__(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
+        images = batch[keys.IMAGE]
+        outputs = forward_frames(model, images)
+        gt = batch[keys.DEPTH]
+        if images.dim() == 5:
+            images, gt = flatten_clip(images), flatten_clip(gt)
+        depths = [disp_to_depth(d[:, :1], self.min_depth, self.max_depth)[1] for d in outputs["disp"]]
+        losses = supervised_depth_loss(
+            depths, gt, images, loss=self.loss_name, smoothness_weight=self.smoothness_weight
+        )
+        return losses, {"depth": depths[0], "image": images, "gt": gt}
+
+
+def depth_panel(batch: dict[str, Any], outputs: dict[str, Any]) -> Tensor:
+    """TensorBoard panel (input / prediction / GT / error) of the first sample."""
+    from depthstream.viz import tensorboard_panel
+
+    return torch.as_tensor(
+        tensorboard_panel(
+            outputs["image"][0].detach().float().cpu(),
+            outputs["depth"][0, 0].detach().float().cpu(),
+            outputs["gt"][0, 0].detach().float().cpu(),
+        )
+    )
+
+
+def make_depth_validator(objective, eval_cfg: EvalConfig):
+    """A ``validate(model, loader)`` for :func:`depthstream.training.trainer.fit`: the mean
+    objective loss and the Eigen metrics (against the training-resolution GT, no crop,
+    median scaling as configured) over the validation set."""
+    from depthstream.evaluation import MetricsAccumulator, compute_depth_metrics
+
+    def validate(model: nn.Module, loader) -> dict[str, float]:
+        device = next(model.parameters()).device
+        from depthstream.training.trainer import move_to_device
+
+        acc = MetricsAccumulator()
+        loss_sum, batches = 0.0, 0
+        for batch in loader:
+            batch = move_to_device(batch, device)
+            losses, outputs = objective(model, batch)
+            loss_sum += float(losses["loss"])
+            batches += 1
+            for pred, gt in zip(outputs["depth"][:, 0], outputs["gt"][:, 0]):
+                valid = (gt > eval_cfg.min_depth) & (gt < eval_cfg.max_depth)
+                if int(valid.sum()) == 0:
+                    continue
+                metrics = compute_depth_metrics(
+                    pred.float().cpu().numpy(),
+                    gt.float().cpu().numpy(),
+                    min_depth=eval_cfg.min_depth,
+                    max_depth=eval_cfg.max_depth,
+                    median_scaling=eval_cfg.median_scaling,
+                )
+                acc.add(metrics, "val")
+        result = {"loss": loss_sum / max(batches, 1)}
+        summary = acc.mean()
+        result.update({k: float(v) for k, v in summary.items() if k in ("abs_rel", "rmse", "a1")})
+        return result
+
+    return validate

@@ -1,0 +1,391 @@
+"""The one training loop, for every paradigm.
+
+The loop knows nothing about depth, stereo or pose: an *objective* turns a batch into
+named losses (``objective(model, batch) -> (losses, outputs)`` with ``losses["loss"]``
+the total), and the loop does the rest: optimiser and schedule, AMP, gradient clipping,
+DistributedDataParallel under ``torchrun``, TensorBoard, a progress bar, validation each
+epoch, and checkpoints (last + best, atomic) from which a killed run resumes exactly.
+
+Exact resumption: each epoch's sample order is a permutation drawn from ``seed + epoch``,
+and every sample's augmentation is drawn from a generator seeded by ``(seed, epoch,
+index)``, so a resumed run sees the same batches as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import Tensor, nn
+from torch.utils.data import DataLoader, Dataset
+
+from depthstream.config import ExperimentConfig, OptimConfig, save_config, to_dict
+from depthstream.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, seed_everything, set_rng_state
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or infinite; the last good checkpoint is left intact."""
+
+
+class Objective(Protocol):
+    """Turns a batch into losses. ``losses["loss"]`` is what the loop minimises."""
+
+    def __call__(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]: ...
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def select_device(name: str = "auto") -> torch.device:
+    """``auto`` → CUDA when available, else CPU; otherwise the named device."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def move_to_device(batch: Any, device: torch.device) -> Any:
+    """Move every tensor inside nested dicts / lists to ``device``."""
+    if isinstance(batch, Tensor):
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, dict):
+        return {k: move_to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(move_to_device(v, device) for v in batch)
+    return batch
+
+
+def build_optimizer(params: Iterable[nn.Parameter], cfg: OptimConfig) -> torch.optim.Optimizer:
+    """Adam with the configured lr, betas, eps and weight decay."""
+    return torch.optim.Adam(
+        [p for p in params if p.requires_grad],
+        lr=cfg.lr,
+        betas=(cfg.betas[0], cfg.betas[1]),
+        eps=cfg.eps,
+        weight_decay=cfg.weight_decay,
+    )
+
+
+def lr_factor(epoch: int, cfg: OptimConfig) -> float:
+    """Multiplier of the base learning rate at ``epoch`` (0-based).
+
+    * ``exponential``: ``lr_decay ** epoch`` (the recurrent paper: 0.96 per epoch);
+    * ``step``: 1 before ``step_start``, then ``lr_decay`` more every ``step_size`` epochs
+      (the stereo paper: constant 30 epochs then halved every 10 → start 30, size 10, 0.5);
+    * ``constant``: 1.
+    """
+    if cfg.schedule == "exponential":
+        return cfg.lr_decay**epoch
+    if cfg.schedule == "step":
+        if epoch < cfg.step_start:
+            return 1.0
+        return cfg.lr_decay ** ((epoch - cfg.step_start) // cfg.step_size + 1)
+    return 1.0
+
+
+class EpochSeededDataset(Dataset):
+    """Seeds every random generator from ``(seed, epoch, index)`` before reading a sample,
+    so augmentation does not depend on the order or the process that reads it."""
+
+    def __init__(self, dataset: Dataset, seed: int):
+        self.dataset = dataset
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, index: int) -> Any:
+        s = (self.seed * 1_000_003 + self.epoch * 10_007 + index) % 2**31
+        random.seed(s)
+        np.random.seed(s)
+        torch.manual_seed(s)
+        return self.dataset[index]
+
+
+def epoch_order(num_samples: int, seed: int, epoch: int) -> list[int]:
+    """The sample order of one epoch: a permutation seeded by ``seed + epoch``."""
+    generator = torch.Generator().manual_seed(seed + 7919 * epoch)
+    return torch.randperm(num_samples, generator=generator).tolist()
+
+
+@dataclass
+class DistributedContext:
+    """Rank and world size; ``world_size == 1`` means no DDP."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device_name: str = "auto") -> DistributedContext:
+    """Join the process group when started under ``torchrun`` (gloo on CPU, nccl on CUDA)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistributedContext()
+    if not dist.is_initialized():
+        use_cuda = select_device(device_name).type == "cuda"
+        dist.init_process_group(backend="nccl" if use_cuda else "gloo")
+    ctx = DistributedContext(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
+    return ctx
+
+
+def train_step(
+    model: nn.Module,
+    objective: Objective,
+    batch: dict[str, Any],
+    optimizer: torch.optim.Optimizer,
+    scaler: torch.amp.GradScaler | None = None,
+    amp_dtype: torch.dtype | None = None,
+    grad_clip: float = 0.0,
+) -> tuple[dict[str, Tensor], dict[str, Any]]:
+    """One optimisation step: forward, objective, backward, clip, step.
+
+    Raises:
+        NonFiniteLossError: before any parameter is touched, if the loss is not finite.
+    """
+    device_type = next(model.parameters()).device.type
+    optimizer.zero_grad(set_to_none=True)
+    with torch.autocast(device_type=device_type, dtype=amp_dtype or torch.bfloat16, enabled=amp_dtype is not None):
+        losses, outputs = objective(model, batch)
+    loss = losses["loss"]
+    if not torch.isfinite(loss.detach()).all():
+        raise NonFiniteLossError(f"the training loss became {loss.item()}")
+    if scaler is not None:
+        scaler.scale(loss).backward()
+        scaler.unscale_(optimizer)
+    else:
+        loss.backward()
+    if grad_clip > 0:
+        nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+    if scaler is not None:
+        scaler.step(optimizer)
+        scaler.update()
+    else:
+        optimizer.step()
+    return {k: v.detach() for k, v in losses.items()}, outputs
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+@dataclass
+class TrainerState:
+    """Where the run is; saved in every checkpoint."""
+
+    epoch: int = 0
+    step_in_epoch: int = 0
+    global_step: int = 0
+    best_metric: float = math.inf
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def _unwrap(model: nn.Module) -> nn.Module:
+    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+
+
+def fit(
+    cfg: ExperimentConfig,
+    model: nn.Module,
+    objective: Objective,
+    train_set: Dataset,
+    val_set: Dataset | None = None,
+    validate: Callable[[nn.Module, DataLoader], dict[str, float]] | None = None,
+    resume: bool = False,
+    panel: Callable[[dict[str, Any], dict[str, Any]], Tensor] | None = None,
+    on_step: Callable[[TrainerState], None] | None = None,
+    extra_checkpoint: dict[str, Any] | None = None,
+) -> Path:
+    """Train ``model`` with ``objective``; returns the run directory.
+
+    The run directory (``cfg.train.out_dir``) holds ``config.yaml`` (the resolved config),
+    ``last.pt`` and ``best.pt`` checkpoints, TensorBoard logs under ``tb/`` and
+    ``metrics.json`` (one entry per epoch).
+
+    Args:
+        validate: ``validate(model, val_loader) -> metrics``; the metric ``abs_rel`` (if
+            present, else ``loss``) picks the best checkpoint (lower is better).
+        resume: continue from ``last.pt`` in the run directory.
+        panel: ``panel(batch, outputs) -> (3, H, W)`` image for TensorBoard.
+        on_step: called after every step (tests use it to simulate a crash).
+        extra_checkpoint: more entries stored in every checkpoint (e.g. the input size).
+    """
+    ctx = init_distributed(cfg.train.device)
+    device = select_device(cfg.train.device)
+    if device.type == "cuda" and ctx.world_size > 1:
+        device = torch.device("cuda", ctx.local_rank)
+    run_dir = Path(cfg.train.out_dir)
+    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        save_config(cfg, run_dir / "config.yaml")
+
+    seed_everything(cfg.train.seed)
+    model.to(device)
+    optimizer = build_optimizer(model.parameters(), cfg.optim)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda e: lr_factor(e, cfg.optim))
+    amp_dtype = None
+    scaler = None
+    if cfg.train.amp:
+        amp_dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
+        scaler = torch.amp.GradScaler("cuda") if device.type == "cuda" else None
+
+    state = TrainerState()
+    if resume:
+        ckpt = load_checkpoint(last_path, map_location=device)
+        _unwrap(model).load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        if scaler is not None and "scaler" in ckpt:
+            scaler.load_state_dict(ckpt["scaler"])
+        state = TrainerState(**ckpt["trainer_state"])
+        set_rng_state(ckpt["rng"])
+
+    if ctx.world_size > 1:
+        model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    writer = None
+    if ctx.is_main:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(run_dir / "tb"))
+
+    seeded = EpochSeededDataset(train_set, cfg.train.seed)
+    steps_per_epoch = len(seeded) // (cfg.train.batch_size * ctx.world_size)
+    if cfg.train.max_steps_per_epoch > 0:
+        steps_per_epoch = min(steps_per_epoch, cfg.train.max_steps_per_epoch)
+    if steps_per_epoch == 0:
+        raise ValueError(
+            f"the training set has {len(seeded)} samples, fewer than one batch of "
+            f"train.batch_size={cfg.train.batch_size} per process; lower train.batch_size."
+        )
+
+    def checkpoint_payload() -> dict[str, Any]:
+        core = _unwrap(model)
+        payload = {
+            "model": core.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "trainer_state": state.__dict__.copy(),
+            "rng": rng_state(),
+            "config": to_dict(cfg),
+        }
+        if hasattr(core, "model_config"):
+            payload["model_config"] = to_dict(core.model_config)
+        if scaler is not None:
+            payload["scaler"] = scaler.state_dict()
+        payload.update(extra_checkpoint or {})
+        return payload
+
+    def save_last() -> None:
+        if ctx.is_main:
+            save_checkpoint(checkpoint_payload(), last_path)
+
+    try:
+        while state.epoch < cfg.train.epochs:
+            seeded.epoch = state.epoch
+            order = epoch_order(len(seeded), cfg.train.seed, state.epoch)
+            per_rank = order[ctx.rank :: ctx.world_size]
+            start = state.step_in_epoch * cfg.train.batch_size
+            stop = steps_per_epoch * cfg.train.batch_size
+            loader = DataLoader(
+                seeded,
+                batch_size=cfg.train.batch_size,
+                sampler=per_rank[start:stop],
+                num_workers=cfg.data.num_workers,
+                pin_memory=device.type == "cuda",
+                drop_last=True,
+                persistent_workers=False,
+            )
+            model.train()
+            progress = _progress(loader, ctx.is_main and cfg.train.progress, state, cfg, steps_per_epoch)
+            epoch_sums: dict[str, float] = {}
+            steps_this_session = 0
+            t0 = time.time()
+            for batch in progress:
+                batch = move_to_device(batch, device)
+                try:
+                    losses, outputs = train_step(
+                        model, objective, batch, optimizer, scaler, amp_dtype, cfg.optim.grad_clip
+                    )
+                except NonFiniteLossError as err:
+                    raise NonFiniteLossError(
+                        f"{err} at epoch {state.epoch + 1}, step {state.step_in_epoch + 1}; training stopped "
+                        f"and the last good checkpoint '{last_path}' is intact (try a lower optim.lr or "
+                        f"train.grad_clip)."
+                    ) from None
+                state.step_in_epoch += 1
+                state.global_step += 1
+                steps_this_session += 1
+                for key, value in losses.items():
+                    epoch_sums[key] = epoch_sums.get(key, 0.0) + float(value)
+                if hasattr(progress, "set_postfix"):
+                    progress.set_postfix(loss=f"{float(losses['loss']):.4f}")
+                if writer is not None and state.global_step % cfg.train.log_every == 0:
+                    for key, value in losses.items():
+                        writer.add_scalar(f"train/{key}", float(value), state.global_step)
+                    writer.add_scalar("train/lr", optimizer.param_groups[0]["lr"], state.global_step)
+                if writer is not None and panel is not None and state.global_step % cfg.train.image_every == 0:
+                    writer.add_image("train/panel", panel(batch, outputs), state.global_step)
+                if cfg.train.checkpoint_every > 0 and state.global_step % cfg.train.checkpoint_every == 0:
+                    save_last()
+                if on_step is not None:
+                    on_step(state)
+            # ---- end of epoch
+            record = {f"train_{k}": v / max(steps_this_session, 1) for k, v in epoch_sums.items()}
+            record["epoch"] = state.epoch + 1
+            record["lr"] = optimizer.param_groups[0]["lr"]
+            record["seconds"] = time.time() - t0
+            if val_set is not None and validate is not None and ctx.is_main:
+                val_loader = DataLoader(val_set, batch_size=cfg.eval.batch_size, shuffle=False, num_workers=cfg.data.num_workers)
+                model.eval()
+                with torch.no_grad():
+                    metrics = validate(_unwrap(model), val_loader)
+                record.update({f"val_{k}": v for k, v in metrics.items()})
+                key = "abs_rel" if "abs_rel" in metrics else "loss"
+                if writer is not None:
+                    for k, v in metrics.items():
+                        writer.add_scalar(f"val/{k}", v, state.global_step)
+                if metrics.get(key, math.inf) < state.best_metric:
+                    state.best_metric = float(metrics[key])
+                    save_checkpoint(checkpoint_payload(), best_path)
+            scheduler.step()
+            state.history.append(record)
+            state.epoch += 1
+            state.step_in_epoch = 0
+            save_last()
+            if ctx.is_main:
+                (run_dir / "metrics.json").write_text(json.dumps(state.history, indent=2))
+        if ctx.is_main and not best_path.exists():
+            save_checkpoint(checkpoint_payload(), best_path)
+    finally:
+        if writer is not None:
+            writer.close()
+    return run_dir
+
+
+def _progress(loader: DataLoader, enabled: bool, state: TrainerState, cfg: ExperimentConfig, steps: int):
+    if not enabled:
+        return loader
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        loader,
+        total=steps - state.step_in_epoch,
+        desc=f"epoch {state.epoch + 1}/{cfg.train.epochs}",
+        dynamic_ncols=True,
+        leave=False,
+    )
