@@ -34,9 +34,12 @@ class AugmentConfig:
     contrast: float = 0.2
     saturation: float = 0.2
     hue: float = 0.1
-    # stereo-style photometric augmentation (Godard et al. 2017); 0 disables each
+    jitter_prob: float = 0.5  # share of samples that get colour jitter (monodepth2: 0.5)
+    # stereo-style photometric augmentation (Godard et al. 2017); [1, 1] disables each
     gamma: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    brightness_scale: list[float] = field(default_factory=lambda: [1.0, 1.0])
     color_shift: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    stereo_photometric_prob: float = 0.5
     enabled: bool = True
 
 
@@ -54,6 +57,7 @@ class DataConfig:
     stereo: bool = False
     sequence_length: int = 1  # T > 1 gives clips of consecutive frames
     num_workers: int = 0
+    layout_args: dict[str, Any] = field(default_factory=dict)  # extra reader arguments (e.g. video intrinsics)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
 

@@ -1,1 +1,43 @@
-"""depthstream.evaluation."""
+"""depthstream.evaluation: depth metrics (Eigen protocol), NCC, trajectory errors, and the runners."""
+
+from depthstream.evaluation.metrics import (
+    METRIC_NAMES,
+    MetricsAccumulator,
+    NoValidDepthError,
+    compute_depth_metrics,
+    compute_errors,
+    eigen_crop_mask,
+    garg_crop_mask,
+)
+from depthstream.evaluation.ncc import ncc
+from depthstream.evaluation.trajectory import (
+    accumulate_poses,
+    compute_ate,
+    read_tum,
+    relative_poses,
+    rotation_angle,
+    rotation_error,
+    snippet_ate,
+    snippet_errors,
+    write_tum,
+)
+
+__all__ = [
+    "METRIC_NAMES",
+    "MetricsAccumulator",
+    "NoValidDepthError",
+    "accumulate_poses",
+    "compute_ate",
+    "compute_depth_metrics",
+    "compute_errors",
+    "eigen_crop_mask",
+    "garg_crop_mask",
+    "ncc",
+    "read_tum",
+    "relative_poses",
+    "rotation_angle",
+    "rotation_error",
+    "snippet_ate",
+    "snippet_errors",
+    "write_tum",
+]

@@ -297,6 +297,8 @@ def fit(
     try:
         while state.epoch < cfg.train.epochs:
             seeded.epoch = state.epoch
+            if hasattr(train_set, "set_epoch"):
+                train_set.set_epoch(state.epoch)  # augmentation draws depend on (seed, epoch, index)
             order = epoch_order(len(seeded), cfg.train.seed, state.epoch)
             per_rank = order[ctx.rank :: ctx.world_size]
             start = state.step_in_epoch * cfg.train.batch_size

@@ -1,0 +1,140 @@
+"""Eigen metrics, the mask → scale → clip order, crops and per-image averaging."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from depthstream.evaluation import (
+    MetricsAccumulator,
+    NoValidDepthError,
+    compute_depth_metrics,
+    eigen_crop_mask,
+    garg_crop_mask,
+)
+
+KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+
+
+def test_metrics_equal_hand_computed_values():
+    gt = np.array([[2.0, 4.0], [10.0, 0.0]])  # one invalid pixel
+    pred = np.array([[2.2, 3.0], [20.0, 5.0]])
+    m = compute_depth_metrics(pred, gt)
+    # valid pairs (gt, pred): (2, 2.2), (4, 3), (10, 20)
+    abs_rel = (0.2 / 2 + 1 / 4 + 10 / 10) / 3
+    sq_rel = (0.04 / 2 + 1 / 4 + 100 / 10) / 3
+    rmse = math.sqrt((0.04 + 1 + 100) / 3)
+    rmse_log = math.sqrt((math.log(2 / 2.2) ** 2 + math.log(4 / 3) ** 2 + math.log(10 / 20) ** 2) / 3)
+    # ratios max(gt/pred, pred/gt): 1.1, 1.333, 2.0
+    expected = dict(abs_rel=abs_rel, sq_rel=sq_rel, rmse=rmse, rmse_log=rmse_log, a1=1 / 3, a2=2 / 3, a3=2 / 3)
+    for k, v in expected.items():
+        assert m[k] == pytest.approx(v, rel=1e-12), k
+    assert m["valid_pixels"] == 3 and "scale_ratio" not in m
+    # tensors give the same answer
+    t = compute_depth_metrics(torch.tensor(pred)[None], torch.tensor(gt)[None])
+    assert all(t[k] == pytest.approx(m[k]) for k in KEYS)
+
+
+def test_median_scaling_makes_a_scaled_prediction_perfect():
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(1, 70, (20, 30))
+    gt[rng.random(gt.shape) < 0.5] = 0
+    m = compute_depth_metrics(gt / 3.7, gt, median_scaling=True)
+    assert m["abs_rel"] == pytest.approx(0, abs=1e-12) and m["rmse"] == pytest.approx(0, abs=1e-10)
+    assert m["a1"] == 1.0 and m["scale_ratio"] == pytest.approx(3.7)
+    unscaled = compute_depth_metrics(gt / 3.7, gt)
+    assert unscaled["abs_rel"] == pytest.approx(1 - 1 / 3.7)
+
+
+def test_order_is_mask_by_gt_then_scale_then_clip():
+    gt = np.array([[10.0, 20.0, 30.0, 100.0]])  # 100 m is outside the GT range: masked
+    pred = np.array([[1.0, 2.0, 50.0, 1.0]])
+    m = compute_depth_metrics(pred, gt, max_depth=80.0, median_scaling=True)
+    # ratio from GT-masked pixels: median(10, 20, 30) / median(1, 2, 50) = 10
+    assert m["scale_ratio"] == pytest.approx(10.0)
+    # then scale (10, 20, 500) and clip to 80: (10, 20, 80)
+    exp_abs_rel = (0 + 0 + 50 / 30) / 3
+    assert m["abs_rel"] == pytest.approx(exp_abs_rel)
+    # clipping before scaling (clip (1, 2, 50) → unchanged, then × 10) leaves 500 m uncapped
+    wrong_pred = np.clip(pred[0, :3], 1e-3, 80.0) * 10.0
+    wrong_abs_rel = np.mean(np.abs(gt[0, :3] - wrong_pred) / gt[0, :3])
+    assert wrong_abs_rel == pytest.approx((470 / 30) / 3)
+    assert not math.isclose(m["abs_rel"], wrong_abs_rel)
+    assert m["valid_pixels"] == 3
+
+
+def test_clip_lower_bound_and_no_valid_pixel():
+    gt = np.array([[5.0, 5.0]])
+    m = compute_depth_metrics(np.array([[0.0, 5.0]]), gt, min_depth=1.0)
+    assert m["abs_rel"] == pytest.approx((4 / 5) / 2)  # 0 clipped up to min_depth = 1
+    with pytest.raises(NoValidDepthError, match="no ground-truth pixel"):
+        compute_depth_metrics(np.ones((4, 4)), np.zeros((4, 4)))
+    with pytest.raises(ValueError, match="resize the prediction"):
+        compute_depth_metrics(np.ones((4, 5)), np.ones((4, 4)))
+
+
+def test_crop_masks_select_the_documented_rows_and_columns():
+    h, w = 375, 1242
+    g = garg_crop_mask(h, w)
+    rows, cols = np.where(g.any(1))[0], np.where(g.any(0))[0]
+    assert (rows[0], rows[-1] + 1) == (int(0.40810811 * h), int(0.99189189 * h)) == (153, 371)
+    assert (cols[0], cols[-1] + 1) == (int(0.03594771 * w), int(0.96405229 * w)) == (44, 1197)
+    assert g.sum() == (371 - 153) * (1197 - 44)
+    e = eigen_crop_mask(h, w)
+    rows, cols = np.where(e.any(1))[0], np.where(e.any(0))[0]
+    assert (rows[0], rows[-1] + 1) == (int(0.3324324 * h), int(0.91351351 * h)) == (124, 342)
+    assert (cols[0], cols[-1] + 1) == (44, 1197)
+    # the crop restricts the evaluated pixels
+    gt = np.full((h, w), 10.0)
+    pred = gt.copy()
+    pred[:100] = 20.0  # wrong only above the crop
+    assert compute_depth_metrics(pred, gt, crop="garg")["abs_rel"] == 0.0
+    assert compute_depth_metrics(pred, gt, crop=None)["abs_rel"] > 0.0
+
+
+def test_accumulator_averages_per_image_and_per_sequence(tmp_path):
+    acc = MetricsAccumulator()
+    # image 1: 1 valid pixel, abs_rel 1.0; image 2: 100 valid pixels, abs_rel 0
+    gt1, pred1 = np.array([[1.0]]), np.array([[2.0]])
+    gt2 = np.full((10, 10), 4.0)
+    acc.add(compute_depth_metrics(pred1, gt1, median_scaling=False), "a")
+    acc.add(compute_depth_metrics(gt2, gt2), "a")
+    acc.add(compute_depth_metrics(gt2 * 1.5, gt2), "b")
+    mean = acc.mean()
+    assert mean["abs_rel"] == pytest.approx((1.0 + 0.0 + 0.5) / 3)  # per image, not per pixel (~0.5)
+    assert mean["count"] == 3
+    seqs = acc.per_sequence()
+    assert seqs["a"]["abs_rel"] == pytest.approx(0.5) and seqs["b"]["abs_rel"] == pytest.approx(0.5)
+    assert seqs["a"]["a1"] == pytest.approx(0.5) and seqs["b"]["count"] == 1
+    assert acc.scale_ratio_stats() is None
+    acc.skip("b")
+    data = json.loads(acc.to_json(tmp_path / "m.json").read_text())
+    assert data["all"]["abs_rel"] == pytest.approx(mean["abs_rel"]) and data["skipped"] == 1
+
+
+def test_scale_ratio_stats_follow_monodepth2():
+    acc = MetricsAccumulator()
+    gt = np.full((3, 3), 10.0)
+    for r in (2.0, 4.0, 5.0):
+        acc.add(compute_depth_metrics(gt / r, gt, median_scaling=True), "s")
+    stats = acc.scale_ratio_stats()
+    ratios = np.array([2.0, 4.0, 5.0])
+    assert stats["median"] == pytest.approx(4.0)
+    assert stats["std"] == pytest.approx(np.std(ratios / 4.0))
+    assert " Scaling ratios | med: 4.000 | std: " in acc.to_markdown()
+
+
+def test_markdown_table_header_and_rows():
+    acc = MetricsAccumulator()
+    gt = np.full((2, 2), 10.0)
+    acc.add(compute_depth_metrics(gt * 1.1, gt), "2011_09_26/x")
+    acc.add(compute_depth_metrics(gt, gt), "2011_09_30/y")
+    lines = acc.to_markdown().splitlines()
+    assert lines[0] == "| sequence | abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3 |"
+    assert lines[2].startswith("| all | 0.050 |")
+    assert lines[3].startswith("| 2011_09_26/x | 0.100 |") and lines[4].startswith("| 2011_09_30/y | 0.000 |")
+    assert len(lines) == 5
