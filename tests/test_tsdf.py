@@ -1,0 +1,256 @@
+"""TSDF fusion, point clouds, PLY files and the mesh preview."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from depthstream.geometry.pose import make_transform
+from depthstream.reconstruction import (
+    TSDFVolume,
+    bounds_from_frames,
+    depth_to_points,
+    render_preview,
+    write_mesh_ply,
+    write_ply_points,
+)
+
+H, W = 48, 64
+K = torch.tensor([[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
+RADIUS = 1.0
+VOXEL = 0.05
+
+
+def look_at(eye, target=(0.0, 0.0, 0.0)) -> torch.Tensor:
+    """Camera-to-world pose of a camera at ``eye`` whose +z axis points at ``target``."""
+    eye = torch.tensor(eye, dtype=torch.float64)
+    z = torch.tensor(target, dtype=torch.float64) - eye
+    z = z / z.norm()
+    helper = torch.tensor(
+        [0.0, -1.0, 0.0] if abs(float(z[1])) < 0.9 else [1.0, 0.0, 0.0], dtype=torch.float64
+    )
+    x = torch.linalg.cross(helper, z)
+    x = x / x.norm()
+    y = torch.linalg.cross(z, x)
+    return make_transform(torch.stack([x, y, z], dim=1)[None], eye[None])[0]
+
+
+def sphere_depth(T_world_cam: torch.Tensor, radius: float = RADIUS) -> torch.Tensor:
+    """Analytic z-depth of a sphere at the world origin (0 where the ray misses)."""
+    v, u = torch.meshgrid(
+        torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij"
+    )
+    # rays with z = 1 in the camera, so the ray parameter is the z-depth
+    rays = torch.stack([u, v, torch.ones_like(u)], -1) @ torch.linalg.inv(K).T
+    d = rays @ T_world_cam[:3, :3].T
+    o = T_world_cam[:3, 3]
+    a, b, c = (d * d).sum(-1), 2 * (d * o).sum(-1), (o * o).sum() - radius**2
+    disc = b * b - 4 * a * c
+    t = (-b - torch.sqrt(disc.clamp(min=0))) / (2 * a)  # nearer intersection
+    return torch.where(disc > 0, t, torch.zeros_like(t))
+
+
+@pytest.fixture(scope="module")
+def sphere_views():
+    eyes = [
+        (3 * math.cos(a), 0.8 * (-1) ** k, 3 * math.sin(a))
+        for k, a in enumerate(np.linspace(0, 2 * math.pi, 6, endpoint=False))
+    ]
+    eyes += [(0.0, 3.0, 0.01), (0.0, -3.0, 0.01)]
+    poses = [look_at(e) for e in eyes]
+    return [sphere_depth(T) for T in poses], poses
+
+
+def _fuse(depths, poses, colors=None):
+    lo, hi = bounds_from_frames(depths, K, poses, margin=4 * VOXEL)
+    vol = TSDFVolume.from_bounds(lo, hi, VOXEL)
+    for i, (d, T) in enumerate(zip(depths, poses, strict=True)):
+        vol.integrate(d, K, T, color=None if colors is None else colors[i])
+    return vol
+
+
+def test_sphere_depth_is_on_sphere(sphere_views):
+    depths, poses = sphere_views
+    pts, _ = depth_to_points(depths[0], K, poses[0])
+    assert pts.shape[0] > 500
+    assert torch.allclose(
+        pts.norm(dim=1), torch.full((pts.shape[0],), RADIUS, dtype=torch.float64), atol=1e-9
+    )
+
+
+def test_fused_sphere_mesh_is_accurate_and_complete(sphere_views):
+    depths, poses = sphere_views
+    colors = [torch.full((H, W, 3), 30 * i, dtype=torch.uint8) for i in range(len(depths))]
+    vol = _fuse(depths, poses, colors)
+    verts, faces, vcol = vol.extract_mesh()
+    assert verts.shape[0] > 1000 and faces.shape[1] == 3 and vcol.dtype == np.uint8
+    # every vertex lies within two voxels of the true surface
+    dist = np.abs(np.linalg.norm(verts, axis=1) - RADIUS)
+    assert dist.max() < 2 * VOXEL
+    # the visible surface is covered
+    samples = torch.cat(
+        [depth_to_points(d, K, T, stride=3)[0] for d, T in zip(depths, poses, strict=True)]
+    ).float()
+    nearest = torch.cdist(samples, torch.from_numpy(verts)).min(dim=1).values
+    assert (nearest < 2 * VOXEL).float().mean() > 0.9
+    # normals point to free space (outwards)
+    tri = verts[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    assert ((normals * tri.mean(1)).sum(1) > 0).mean() > 0.99
+    # colours are averages of the frames' colours
+    assert vcol.max() <= 30 * (len(depths) - 1) and np.all(vcol[:, 0] == vcol[:, 1])
+
+
+def test_single_view_has_no_phantom_surface(sphere_views):
+    """Voxels behind the truncation band are unobserved and must not form a surface."""
+    depths, poses = sphere_views
+    vol = _fuse(depths[:1], poses[:1])
+    verts, _, _ = vol.extract_mesh()
+    assert np.abs(np.linalg.norm(verts, axis=1) - RADIUS).max() < 2 * VOXEL
+    # only the half facing the camera is reconstructed
+    eye = poses[0][:3, 3].numpy()
+    assert (verts @ eye > 0).all()
+
+
+def test_running_weighted_average():
+    """Two fronto-parallel planes fused with weights 1 and 3 (Curless & Levoy)."""
+    h = w = 32
+    Kp = torch.tensor([[32.0, 0.0, 15.5], [0.0, 32.0, 15.5], [0.0, 0.0, 1.0]])
+    trunc = 0.1
+    vol = TSDFVolume(origin=(-0.1, -0.1, 0.8), voxel_size=0.02, dims=(11, 11, 26), trunc=trunc)
+    eye = torch.eye(4)
+    red = torch.zeros(h, w, 3, dtype=torch.uint8)
+    red[..., 0] = 255
+    blue = torch.zeros(h, w, 3, dtype=torch.uint8)
+    blue[..., 2] = 255
+    d1, d2 = 1.0, 1.1
+    vol.integrate(torch.full((h, w), d1), Kp, eye, color=red, weight=1.0)
+    vol.integrate(torch.full((h, w), d2), Kp, eye, color=blue, weight=3.0)
+
+    z = 0.8 + 0.02 * torch.arange(26, dtype=torch.float64)
+    s1, s2 = d1 - z, d2 - z
+    v1, v2 = (s1 >= -trunc).double(), 3.0 * (s2 >= -trunc).double()
+    expected_w = v1 + v2
+    obs1, obs2 = (s1 / trunc).clamp(max=1), (s2 / trunc).clamp(max=1)
+    expected = torch.where(
+        expected_w > 0, (v1 * obs1 + v2 * obs2) / expected_w.clamp(min=1e-9), torch.ones_like(z)
+    )
+    assert torch.allclose(vol.weight[5, 5].double(), expected_w, atol=1e-6)
+    assert torch.allclose(vol.tsdf[5, 5].double(), expected, atol=1e-5)
+    # the same along every voxel column (all inside the frustum)
+    assert torch.allclose(vol.tsdf, vol.tsdf[5:6, 5:6].expand_as(vol.tsdf))
+    both = (v1 > 0) & (v2 > 0)
+    assert torch.allclose(
+        vol.color[5, 5][both],
+        torch.tensor([63.75, 0.0, 191.25]).expand(int(both.sum()), 3),
+        atol=1e-4,
+    )
+    # the zero crossing sits between the two planes, at the weighted-average depth 1.075
+    verts, _, _ = vol.extract_mesh()
+    assert np.allclose(verts[:, 2], 1.075, atol=0.01)
+
+
+def test_extract_mesh_without_data_raises():
+    with pytest.raises(ValueError, match="no surface"):
+        TSDFVolume((0, 0, 0), 0.1, (4, 4, 4)).extract_mesh()
+
+
+def test_bounds_enclose_observed_points(sphere_views):
+    depths, poses = sphere_views
+    lo, hi = bounds_from_frames(depths, K, poses, margin=0.1)
+    assert torch.all(lo < -RADIUS + 0.15) and torch.all(lo > -RADIUS - 0.11)
+    assert torch.all(hi > RADIUS - 0.15) and torch.all(hi < RADIUS + 0.11)
+
+
+def test_plane_backprojection_lies_on_plane():
+    # world plane n . X = c observed by a tilted camera
+    n = torch.tensor([0.2, -0.3, 1.0], dtype=torch.float64)
+    n = n / n.norm()
+    c = 2.0
+    T = look_at((0.3, -0.2, -0.5), target=(0.1, 0.2, 2.0))
+    v, u = torch.meshgrid(
+        torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij"
+    )
+    rays = torch.stack([u, v, torch.ones_like(u)], -1) @ torch.linalg.inv(K).T
+    depth = (c - n @ T[:3, 3]) / (rays @ T[:3, :3].T @ n)
+    depth[0, :5] = 0.0  # invalid pixels are dropped
+    color = torch.rand(H, W, 3, generator=torch.Generator().manual_seed(0))
+    pts, cols = depth_to_points(depth, K, T, color=color)
+    assert pts.shape == (H * W - 5, 3)
+    assert torch.allclose(pts @ n, torch.full((pts.shape[0],), c, dtype=torch.float64), atol=1e-9)
+    assert torch.equal(cols, (color * 255).round().to(torch.uint8).reshape(-1, 3)[5:])
+    # stride keeps every other pixel of the full cloud
+    sub, sub_cols = depth_to_points(depth, K, T, color=color, stride=2)
+    valid = depth.reshape(-1) > 0
+    rank = valid.long().cumsum(0) - 1  # row of each valid pixel in the full cloud
+    kept = torch.arange(H * W).reshape(H, W)[::2, ::2].reshape(-1)
+    kept = kept[valid[kept]]
+    assert torch.equal(sub, pts[rank[kept]]) and torch.equal(sub_cols, cols[rank[kept]])
+
+
+def test_ply_files_read_back(tmp_path, sphere_views):
+    trimesh = pytest.importorskip("trimesh")
+    depths, poses = sphere_views
+    pts, _ = depth_to_points(depths[0], K, poses[0])
+    cols = torch.randint(
+        0, 256, (pts.shape[0], 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(0)
+    )
+    cloud = trimesh.load(write_ply_points(tmp_path / "cloud.ply", pts, cols))
+    assert len(cloud.vertices) == pts.shape[0]
+    assert np.allclose(cloud.vertices, pts.numpy(), atol=1e-6)
+    assert np.array_equal(np.asarray(cloud.colors)[:, :3], cols.numpy())
+
+    verts, faces, vcol = _fuse(depths[:2], poses[:2]).extract_mesh()
+    mesh = trimesh.load(
+        write_mesh_ply(tmp_path / "mesh" / "m.ply", verts, faces, vcol), process=False
+    )
+    assert len(mesh.vertices) == len(verts) and len(mesh.faces) == len(faces)
+    assert np.array_equal(mesh.faces, faces)
+    assert np.array_equal(mesh.visual.vertex_colors[:, :3], vcol)
+
+
+def test_render_preview_zbuffer(tmp_path):
+    from PIL import Image
+
+    # a small red square in front of a larger blue one, both facing the viewer (+z away)
+    def square(half, z):
+        v = np.array(
+            [[-half, -half, z], [half, -half, z], [half, half, z], [-half, half, z]],
+            dtype=np.float64,
+        )
+        return v, np.array([[0, 1, 2], [0, 2, 3]])
+
+    v1, f1 = square(0.5, 1.0)
+    v2, f2 = square(1.0, 2.0)
+    verts = np.concatenate([v2, v1])
+    faces = np.concatenate([f2, f1 + 4])
+    colors = np.array([[0, 0, 255]] * 4 + [[255, 0, 0]] * 4, dtype=np.uint8)
+    img = render_preview(verts, faces, colors, tmp_path / "p.png", size=(101, 81))
+    assert np.array_equal(np.asarray(Image.open(tmp_path / "p.png")), img)
+    assert tuple(img[40, 50]) == (255, 0, 0)  # centre: the near square wins
+    assert tuple(img[40, 15]) == (0, 0, 255)  # outside the near square: the far one
+    assert tuple(img[0, 0]) == (255, 255, 255)  # background (square fills 90% of height)
+    # drawing order does not matter
+    img2 = render_preview(
+        np.concatenate([v1, v2]), np.concatenate([f1, f2 + 4]), colors[::-1].copy(), size=(101, 81)
+    )
+    assert np.array_equal(img, img2)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_fusion_matches_cpu(sphere_views):
+    depths, poses = sphere_views
+    lo, hi = bounds_from_frames(depths, K, poses, margin=4 * VOXEL)
+    cpu, gpu = (
+        TSDFVolume.from_bounds(lo, hi, VOXEL),
+        TSDFVolume.from_bounds(lo, hi, VOXEL, device="cuda"),
+    )
+    for d, T in zip(depths, poses, strict=True):
+        cpu.integrate(d, K, T)
+        gpu.integrate(d.cuda(), K.cuda(), T.cuda())
+    assert gpu.tsdf.is_cuda
+    # float32 rounding may move a voxel's nearest pixel at a pixel boundary: allow a few
+    same = gpu.weight.cpu() == cpu.weight
+    assert same.float().mean() > 0.999
+    assert torch.allclose(gpu.tsdf.cpu()[same], cpu.tsdf[same], atol=1e-3)
