@@ -170,7 +170,7 @@ def train_step(
     else:
         loss.backward()
     if grad_clip > 0:
-        nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+        nn.utils.clip_grad_norm_([p for group in optimizer.param_groups for p in group["params"]], grad_clip)
     if scaler is not None:
         scaler.step(optimizer)
         scaler.update()
@@ -235,7 +235,14 @@ def fit(
 
     seed_everything(cfg.train.seed)
     model.to(device)
-    optimizer = build_optimizer(model.parameters(), cfg.optim)
+    # An objective may own networks of its own (a pose net, an appearance-flow net): they
+    # train with the depth net and are saved beside it under "objective".
+    objective_module = objective if isinstance(objective, nn.Module) else None
+    params = list(model.parameters())
+    if objective_module is not None:
+        objective_module.to(device)
+        params += list(objective_module.parameters())
+    optimizer = build_optimizer(params, cfg.optim)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda e: lr_factor(e, cfg.optim))
     amp_dtype = None
     scaler = None
@@ -247,6 +254,8 @@ def fit(
     if resume:
         ckpt = load_checkpoint(last_path, map_location=device)
         _unwrap(model).load_state_dict(ckpt["model"])
+        if objective_module is not None and "objective" in ckpt:
+            objective_module.load_state_dict(ckpt["objective"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
         if scaler is not None and "scaler" in ckpt:
@@ -255,7 +264,11 @@ def fit(
         set_rng_state(ckpt["rng"])
 
     if ctx.world_size > 1:
-        model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        ids = [device.index] if device.type == "cuda" else None
+        model = nn.parallel.DistributedDataParallel(model, device_ids=ids)
+        if objective_module is not None and any(p.requires_grad for p in objective_module.parameters()):
+            # gradients of the objective's own networks are all-reduced by a second DDP wrapper
+            objective = nn.parallel.DistributedDataParallel(objective_module, device_ids=ids)
 
     writer = None
     if ctx.is_main:
@@ -283,6 +296,8 @@ def fit(
             "rng": rng_state(),
             "config": to_dict(cfg),
         }
+        if objective_module is not None:
+            payload["objective"] = objective_module.state_dict()
         if hasattr(core, "model_config"):
             payload["model_config"] = to_dict(core.model_config)
         if scaler is not None:
@@ -313,6 +328,8 @@ def fit(
                 persistent_workers=False,
             )
             model.train()
+            if objective_module is not None:
+                objective_module.train()
             progress = _progress(loader, ctx.is_main and cfg.train.progress, state, cfg, steps_per_epoch)
             epoch_sums: dict[str, float] = {}
             steps_this_session = 0
@@ -354,6 +371,8 @@ def fit(
             if val_set is not None and validate is not None and ctx.is_main:
                 val_loader = DataLoader(val_set, batch_size=cfg.eval.batch_size, shuffle=False, num_workers=cfg.data.num_workers)
                 model.eval()
+                if objective_module is not None:
+                    objective_module.eval()
                 with torch.no_grad():
                     metrics = validate(_unwrap(model), val_loader)
                 record.update({f"val_{k}": v for k, v in metrics.items()})
