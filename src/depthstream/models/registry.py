@@ -21,6 +21,8 @@ DECODERS: dict[str, Callable[..., nn.Module]] = {}
 # set of names a config may use is explicit.
 _BUILTIN_MODULES = (
     "depthstream.models.encoders",
+    "depthstream.models.stereo_encoders",
+    "depthstream.models.endo_depth",
     "depthstream.models.decoders",
     "depthstream.models.bottlenecks.identity",
     "depthstream.models.bottlenecks.aspp",
