@@ -80,12 +80,24 @@ class ModelConfig:
 class ObjectiveConfig:
     """The training signal. ``name`` picks the objective; the rest are its weights."""
 
-    name: str = "supervised"
+    name: str = "supervised"  # supervised | stereo | monocular | endoscopic
     depth_loss: str = "l1"  # l1 | berhu | l2
     smoothness_weight: float = 1e-3
-    # self-supervised (stereo / monocular) photometric terms
-    ssim_weight: float = 0.85
+    # self-supervised photometric terms (stereo, monocular, endoscopic)
+    ssim_weight: float = 0.85  # α of α·(1-SSIM)/2 + (1-α)·L1
+    # stereo (Godard et al. 2017)
     lr_consistency_weight: float = 1.0
+    appearance_weight: float = 1.0
+    disparity_scale: float = 0.3  # disparity = scale · sigmoid, as a fraction of the width
+    # monocular / endoscopic (monodepth2, AF-SfMLearner)
+    automasking: bool = True
+    pose_encoder: str = "resnet18"
+    pose_pretrained: str = "none"
+    appearance: bool = True  # endoscopic: appearance-flow brightness calibration
+    correspondence: bool = True  # endoscopic: optical-flow correspondence module
+    lambdas: list[float] = field(default_factory=lambda: [0.1, 0.01, 0.001])  # eqs. 9-11 weights
+    level_weights: list[float] = field(default_factory=list)  # eq. 12 k_i; empty: 1/n each
+    position_smoothness: float = 1e-3
 
 
 @dataclass
@@ -148,6 +160,7 @@ class ExperimentConfig:
 _CHOICES: dict[str, tuple[str, ...]] = {
     "data.format": ("kitti_raw", "kitti_stereo2015", "scared", "video"),
     "data.depth_source": ("proj_depth", "velodyne", "dense"),
+    "objective.name": ("supervised", "stereo", "monocular", "endoscopic"),
     "objective.depth_loss": ("l1", "berhu", "l2"),
     "optim.schedule": ("exponential", "step", "constant"),
     "eval.crop": ("garg", "eigen", "none"),

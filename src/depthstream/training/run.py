@@ -9,20 +9,33 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import importlib
+
 from depthstream.config import ConfigError, ExperimentConfig, to_dict
-from depthstream.training.supervised import SupervisedObjective, depth_panel, make_depth_validator
+from depthstream.training.supervised import depth_panel, make_depth_validator
 from depthstream.training.trainer import fit
 
-OBJECTIVES: dict[str, Any] = {"supervised": SupervisedObjective}
+# objective name -> "module:Class"; every class is built as Class(cfg: ExperimentConfig)
+OBJECTIVES: dict[str, str] = {
+    "supervised": "depthstream.training.supervised:SupervisedObjective",
+    "stereo": "depthstream.training.stereo:StereoObjective",
+    "monocular": "depthstream.training.monocular:MonocularObjective",
+    "endoscopic": "depthstream.training.monocular:EndoscopicObjective",
+}
 
 
-def build_objective(cfg: ExperimentConfig):
-    """The objective named by ``cfg.objective.name``."""
+def build_objective(cfg: ExperimentConfig) -> Any:
+    """The objective named by ``cfg.objective.name``, built from the whole config."""
     if cfg.objective.name not in OBJECTIVES:
         raise ConfigError(
             f"config field 'objective.name' is {cfg.objective.name!r}; choose one of {', '.join(sorted(OBJECTIVES))}."
         )
-    return OBJECTIVES[cfg.objective.name](cfg.objective, cfg.model)
+    module, cls = OBJECTIVES[cfg.objective.name].split(":")
+    try:
+        objective_cls = getattr(importlib.import_module(module), cls)
+    except (ModuleNotFoundError, AttributeError):
+        raise ConfigError(f"objective '{cfg.objective.name}' is not available in this version of depthstream.") from None
+    return objective_cls(cfg)
 
 
 def train_experiment(cfg: ExperimentConfig, resume: bool = False, on_step=None) -> Path:

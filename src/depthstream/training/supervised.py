@@ -13,7 +13,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from depthstream.config import EvalConfig, ModelConfig, ObjectiveConfig
+from depthstream.config import EvalConfig, ExperimentConfig
 from depthstream.data import sample as keys
 from depthstream.losses.supervised import supervised_depth_loss
 from depthstream.models.depth_net import disp_to_depth
@@ -45,11 +45,11 @@ def flatten_clip(x: Tensor) -> Tensor:
 class SupervisedObjective:
     """Masked depth loss + edge-aware smoothness over every decoder scale."""
 
-    def __init__(self, objective: ObjectiveConfig, model: ModelConfig):
-        self.loss_name = objective.depth_loss
-        self.smoothness_weight = objective.smoothness_weight
-        self.min_depth = model.min_depth
-        self.max_depth = model.max_depth
+    def __init__(self, cfg: ExperimentConfig):
+        self.loss_name = cfg.objective.depth_loss
+        self.smoothness_weight = cfg.objective.smoothness_weight
+        self.min_depth = cfg.model.min_depth
+        self.max_depth = cfg.model.max_depth
 
     def __call__(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
         images = batch[keys.IMAGE]
@@ -94,6 +94,8 @@ def make_depth_validator(objective, eval_cfg: EvalConfig):
             losses, outputs = objective(model, batch)
             loss_sum += float(losses["loss"])
             batches += 1
+            if outputs.get("gt") is None:
+                continue
             for pred, gt in zip(outputs["depth"][:, 0], outputs["gt"][:, 0]):
                 valid = (gt > eval_cfg.min_depth) & (gt < eval_cfg.max_depth)
                 if int(valid.sum()) == 0:
