@@ -1,1 +1,140 @@
-"""depthstream.data.synth."""
+"""The built-in scene renderer and its writers to the real dataset layouts.
+
+:func:`synthesize` (behind ``depthstream synth``) renders sequences and writes them:
+
+* ``driving`` -> a KITTI raw tree under ``out`` (date ``2011_09_26``, drives
+  ``2011_09_26_drive_0001_sync`` ...; a sequence whose intrinsics differ from that date's
+  goes to the next KITTI date), velodyne scans (:func:`~.velodyne.simulate_velodyne`) unless
+  ``velodyne=False``, and monodepth2-style split files in ``out/splits``. With
+  ``layout="kitti_stereo2015"`` also a KITTI 2015 tree in ``out/kitti_stereo2015`` made from
+  the *test* sequences only (consecutive frame pairs ``(0, 1), (2, 3), ...``, one image id
+  each), so stereo evaluation never sees training data.
+* ``endoscopy`` -> AF-SfMLearner's SCARED tree under ``out`` (``dataset<i>/keyframe1``,
+  images numbered from 1) and endovis-style split files (tab separated) in ``out/splits``.
+
+Splits hold out whole sequences (:func:`~.writers.holdout_splits`): the last for test, the
+one before for val when there are three or more, every frame but each sequence's first and
+last. Sequence ``i`` is rendered with a seed drawn from ``numpy.random.SeedSequence(seed)``'s
+``i``-th child, so the data depend only on ``seed`` and the sizes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from depthstream.data.synth.velodyne import simulate_velodyne
+from depthstream.data.synth.writers import (
+    holdout_splits,
+    write_kitti_raw,
+    write_kitti_stereo2015,
+    write_scared,
+    write_split_files,
+)
+
+SCENES = ("driving", "endoscopy")
+LAYOUTS = {"driving": ("kitti_raw", "kitti_stereo2015"), "endoscopy": ("scared",)}
+KITTI_DATES = ("2011_09_26", "2011_09_28", "2011_09_29", "2011_09_30", "2011_10_03")
+
+
+def sequence_seeds(seed: int, sequences: int) -> list[int]:
+    """One independent 32-bit render seed per sequence, from ``SeedSequence(seed).spawn``."""
+    return [
+        int(child.generate_state(1)[0]) for child in np.random.SeedSequence(seed).spawn(sequences)
+    ]
+
+
+def synthesize(
+    scene: str,
+    out: str | Path,
+    sequences: int,
+    frames: int,
+    height: int,
+    width: int,
+    seed: int,
+    layout: str | None = None,
+    device: str = "cpu",
+    progress: bool = True,
+    velodyne: bool = True,
+) -> Path:
+    """Render ``sequences`` sequences of ``frames`` frames at ``(height, width)`` and write
+    them in ``layout`` (default: ``kitti_raw`` for driving, ``scared`` for endoscopy) under
+    ``out``; see the module for the trees and splits.
+
+    Returns:
+        ``out``, the root to point the matching reader (or ``--data.root``) at.
+
+    Raises:
+        ValueError: for an unknown scene, a layout the scene cannot be written in, or sizes < 1.
+    """
+    if scene not in SCENES:
+        raise ValueError(f"Unknown scene {scene!r}; expected one of {', '.join(SCENES)}.")
+    layout = layout or LAYOUTS[scene][0]
+    if layout not in LAYOUTS[scene]:
+        raise ValueError(
+            f"A {scene} scene is written as {' or '.join(LAYOUTS[scene])}, not {layout!r}."
+        )
+    for name, value in (
+        ("sequences", sequences),
+        ("frames", frames),
+        ("height", height),
+        ("width", width),
+    ):
+        if value < 1:
+            raise ValueError(f"{name} must be at least 1, got {value}.")
+    if layout == "kitti_stereo2015" and frames < 2:
+        raise ValueError("kitti_stereo2015 needs at least 2 frames per sequence.")
+
+    from depthstream.data.synth.renderer import render_sequence  # lazy: heavy, optional here
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names: list[str] = []
+    rendered = []
+    date_K: list[tuple[str, np.ndarray]] = []
+    for i, render_seed in enumerate(
+        tqdm(sequence_seeds(seed, sequences), desc=f"synth {scene}", disable=not progress)
+    ):
+        seq = render_sequence(
+            scene, frames, height, width, render_seed, device=device, progress=False
+        )
+        if scene == "driving":
+            date = next((d for d, K in date_K if np.allclose(K, seq.K)), None)
+            if date is None:
+                if len(date_K) == len(KITTI_DATES):
+                    raise ValueError(
+                        "The renderer produced more distinct intrinsics than KITTI has dates."
+                    )
+                date = KITTI_DATES[len(date_K)]
+                date_K.append((date, np.asarray(seq.K)))
+            scans = (
+                [simulate_velodyne(seq, f, device=device) for f in range(frames)]
+                if velodyne
+                else None
+            )
+            drive = write_kitti_raw(out, date, i + 1, seq, scans)
+            names.append(f"{date}/{drive.name}")
+        else:
+            write_scared(out, i + 1, 1, seq)
+            names.append(f"dataset{i + 1}/keyframe1")
+        rendered.append(seq if layout == "kitti_stereo2015" else None)
+
+    splits = holdout_splits(names, [frames] * sequences)
+    if scene == "driving":
+        write_split_files(out / "splits", splits)
+    else:
+        write_split_files(out / "splits", splits, frame_offset=1, separator="\t")
+
+    if layout == "kitti_stereo2015":
+        test_sequences = sorted({names.index(e.sequence) for e in splits["test"]})
+        image_id = 0
+        for i in test_sequences:
+            for f in range(0, frames - 1, 2):
+                write_kitti_stereo2015(out / "kitti_stereo2015", image_id, rendered[i], frame=f)
+                image_id += 1
+    return out
+
+
+__all__ = ["KITTI_DATES", "LAYOUTS", "SCENES", "sequence_seeds", "synthesize"]

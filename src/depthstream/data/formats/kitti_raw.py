@@ -1,0 +1,402 @@
+"""KITTI raw (+ the KITTI depth benchmark's ``proj_depth``) as users have it on disk.
+
+Layout (the same tree monodepth2's ``KITTIRAWDataset`` / ``KITTIDepthDataset`` read)::
+
+    <root>/<date>/calib_cam_to_cam.txt        S_rect_0x, R_rect_00, P_rect_0x, K_0x, D_0x, ...
+    <root>/<date>/calib_velo_to_cam.txt       R, T  (velodyne -> camera 0)
+    <root>/<date>/<date>_drive_XXXX_sync/
+        image_02/data/%010d.png|.jpg          left colour camera (camera 2)
+        image_03/data/%010d.png|.jpg          right colour camera (camera 3)
+        velodyne_points/data/%010d.bin        float32 (x, y, z, reflectance), x fwd, y left, z up
+        proj_depth/groundtruth/image_02/%010d.png   uint16 depth * 256, 0 = invalid
+        poses.txt                             optional: one row-major 3x4 T_world_cam2 per frame
+    <split_dir>/{train,val,test}_files.txt    "<date>/<drive> <frame> l|r" (default <root>/splits)
+
+The KITTI depth benchmark ships ``proj_depth`` in a separate tree
+(``data_depth_annotated/<split>/<drive>/proj_depth/...``); like monodepth2's
+``KITTIDepthDataset.get_depth`` we read it *inside* the drive folder, so users merge the
+two trees (or symlink ``proj_depth``). The benchmark has no annotation for the first and
+last five frames of a drive: :meth:`KittiRawLayout.depth` returns ``None`` for a frame
+whose PNG is absent while the drive's ``proj_depth/groundtruth/image_0x`` folder exists.
+
+Velodyne points become a depth map exactly as monodepth2's ``kitti_utils.generate_depth_map``
+does — ``P_rect_0c · R_rect_00 · T_cam0_velo``, drop points with velodyne ``x < 0``, divide
+by z, ``round(u) - 1`` / ``round(v) - 1`` ("to get the exact same value as KITTI matlab
+code"), image shape from ``S_rect_02`` — with two corrections: points with camera
+``z <= 0`` are dropped too (monodepth2 projects them through a negative z and then zeroes
+the pixel), and each pixel keeps its *nearest* point. monodepth2 intends the latter, but
+its ``sub2ind`` (``row * (n - 1) + col - 1``) makes distinct pixels collide, so it can
+write the minimum of another pixel's points. The ``- 1`` offset is kept by default
+because the published Eigen ground truth was made with it; pass
+``velodyne_matlab_offset=False`` for the geometrically exact ``round(u)`` of a
+0-based ``P_rect`` (what depthstream's synthetic trees are written with).
+
+Hand-written rather than taken from a library: no maintained package reads this layout
+(pykitti has no velodyne-to-depth projection and is unmaintained).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from depthstream.data.formats import (
+    check_side,
+    numbered_files,
+    read_png_uint16,
+    read_rgb,
+    read_split_file,
+)
+from depthstream.data.formats.base import DataFormatError, SplitEntry, StereoRig
+
+DEPTH_SOURCES = ("proj_depth", "velodyne", "dense")
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+_CAMERA = {"l": 2, "r": 3}
+_DATE = re.compile(r"\d{4}_\d{2}_\d{2}")
+
+
+def read_kitti_calib(path: str | Path) -> dict[str, np.ndarray | str]:
+    """Parse a KITTI calibration text file of ``KEY: v v v`` lines.
+
+    Numeric values become float64 arrays, the rest (``calib_time``) stay strings; blank
+    lines are skipped. Same result as monodepth2's ``read_calib_file`` on valid files.
+
+    Raises:
+        DataFormatError: naming ``path`` when it is missing or a line has no ``KEY:``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(f"KITTI calibration file '{path}' is missing.")
+    data: dict[str, np.ndarray | str] = {}
+    for number, line in enumerate(path.read_text(errors="replace").splitlines(), start=1):
+        if not line.strip():
+            continue
+        if ":" not in line:
+            raise DataFormatError(
+                f"KITTI calibration file '{path}' is corrupt: line {number} has no 'KEY:'."
+            )
+        key, value = line.split(":", 1)
+        value = value.strip()
+        try:
+            data[key.strip()] = np.array([float(v) for v in value.split()], dtype=np.float64)
+        except ValueError:
+            data[key.strip()] = value
+    return data
+
+
+def calib_matrix(calib: dict, key: str, shape: tuple[int, ...], path: str | Path) -> np.ndarray:
+    """``calib[key]`` reshaped to ``shape``.
+
+    Raises:
+        DataFormatError: naming the file and key when the key is absent or has the wrong size.
+    """
+    value = calib.get(key)
+    if not isinstance(value, np.ndarray) or value.size != int(np.prod(shape)):
+        raise DataFormatError(
+            f"KITTI calibration file '{path}' has no numeric {key} of {int(np.prod(shape))} values."
+        )
+    return value.reshape(shape)
+
+
+def velo_to_cam_transform(calib_velo: dict, path: str | Path) -> np.ndarray:
+    """``(4, 4)`` ``T_cam0_velo`` from a parsed ``calib_velo_to_cam.txt`` (keys ``R``, ``T``)."""
+    T = np.eye(4)
+    T[:3, :3] = calib_matrix(calib_velo, "R", (3, 3), path)
+    T[:3, 3] = calib_matrix(calib_velo, "T", (3,), path)
+    return T
+
+
+def stereo_rig_from_projections(P_left: np.ndarray, P_right: np.ndarray) -> StereoRig:
+    """The rectified rig of two ``(3, 4)`` rectified projection matrices (KITTI ``P_rect_02/03``).
+
+    ``P_rect_0i = K [I | t_i]`` maps rectified camera-0 points to camera ``i``'s pixels, so
+    ``t_i = K⁻¹ P_rect_0i[:, 3]`` and ``T_right_left = [I | t_right - t_left]``. The baseline is
+    ``(P_left[0, 3] - P_right[0, 3]) / fx`` as in Godard et al.'s ``get_focal_length_baseline``.
+    """
+    t_left = np.linalg.solve(P_left[:, :3], P_left[:, 3])
+    t_right = np.linalg.solve(P_right[:, :3], P_right[:, 3])
+    T = np.eye(4)
+    T[:3, 3] = t_right - t_left
+    baseline = float((P_left[0, 3] - P_right[0, 3]) / P_left[0, 0])
+    return StereoRig(T_right_left=T, baseline=baseline)
+
+
+def load_velodyne_points(path: str | Path) -> np.ndarray:
+    """A KITTI velodyne scan: ``(N, 4)`` float32 ``(x, y, z, reflectance)`` in the velodyne frame.
+
+    Raises:
+        DataFormatError: naming ``path`` when it is missing or its size is not a multiple of
+            16 bytes (a truncated scan).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(f"KITTI velodyne scan '{path}' is missing.")
+    raw = np.fromfile(path, dtype=np.uint8)
+    if raw.size % 16:
+        raise DataFormatError(
+            f"KITTI velodyne scan '{path}' is truncated: {raw.size} bytes is not a whole number of "
+            "16-byte (x, y, z, reflectance) points."
+        )
+    return raw.view(np.float32).reshape(-1, 4).copy()
+
+
+def velodyne_to_depth(
+    points: np.ndarray,
+    P_rect: np.ndarray,
+    R_rect: np.ndarray,
+    T_cam_velo: np.ndarray,
+    image_shape: tuple[int, int],
+    matlab_offset: bool = True,
+) -> np.ndarray:
+    """Sparse depth map of a velodyne scan, as monodepth2's ``generate_depth_map`` (see module).
+
+    ``p = P_rect · R_rect · T_cam_velo · X``; the depth is ``p_z`` (z in the rectified frame),
+    the pixel ``(round(p_x / p_z) - o, round(p_y / p_z) - o)`` with ``o = 1`` if
+    ``matlab_offset`` else 0. Points with velodyne ``x < 0`` or ``p_z <= 0`` are dropped and
+    each pixel keeps its nearest point.
+
+    Args:
+        points: ``(N, 3+)`` velodyne points (x forward, y left, z up).
+        P_rect: ``(3, 4)`` rectified projection of the camera.
+        R_rect: ``(3, 3)`` rectifying rotation ``R_rect_00``.
+        T_cam_velo: ``(4, 4)`` velodyne -> camera 0.
+        image_shape: ``(H, W)``.
+
+    Returns:
+        ``(H, W)`` float32 depth, 0 where no point falls.
+    """
+    h, w = image_shape
+    R4 = np.eye(4)
+    R4[:3, :3] = R_rect
+    P_velo2im = P_rect @ R4 @ T_cam_velo
+    velo = np.asarray(points, dtype=np.float64)[:, :3]
+    velo = velo[velo[:, 0] >= 0]
+    proj = np.concatenate([velo, np.ones((len(velo), 1))], axis=1) @ P_velo2im.T
+    proj = proj[proj[:, 2] > 0]
+    z = proj[:, 2]
+    offset = 1 if matlab_offset else 0
+    u = np.round(proj[:, 0] / z) - offset
+    v = np.round(proj[:, 1] / z) - offset
+    inside = (u >= 0) & (v >= 0) & (u < w) & (v < h)
+    depth = np.full((h, w), np.inf)
+    np.minimum.at(depth, (v[inside].astype(np.int64), u[inside].astype(np.int64)), z[inside])
+    depth[np.isinf(depth)] = 0.0
+    return depth.astype(np.float32)
+
+
+class KittiRawLayout:
+    """KITTI raw drives as sequences named ``<date>/<date>_drive_XXXX_sync``.
+
+    Args:
+        root: folder holding the ``<date>`` folders.
+        depth_source: ``"proj_depth"`` (benchmark PNGs), ``"velodyne"`` (scans projected as
+            :func:`velodyne_to_depth`) or ``"dense"`` (an alias of ``"proj_depth"``: the
+            synthetic trees write dense depth there).
+        split_dir: folder of ``<name>_files.txt`` (default ``<root>/splits``).
+        velodyne_matlab_offset: the ``- 1`` pixel convention of monodepth2 (see module).
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        depth_source: str = "proj_depth",
+        split_dir: str | Path | None = None,
+        velodyne_matlab_offset: bool = True,
+    ) -> None:
+        if depth_source not in DEPTH_SOURCES:
+            raise ValueError(
+                f"depth_source must be one of {', '.join(DEPTH_SOURCES)}, got {depth_source!r}."
+            )
+        self.root = str(root)
+        self.depth_source = depth_source
+        self.split_dir = Path(split_dir) if split_dir else Path(root) / "splits"
+        self.velodyne_matlab_offset = velodyne_matlab_offset
+        root_path = Path(root)
+        if not root_path.is_dir():
+            raise DataFormatError(f"KITTI raw root folder '{root_path}' is missing.")
+        self._drives: dict[str, Path] = {}
+        for date_dir in sorted(
+            p for p in root_path.iterdir() if p.is_dir() and _DATE.fullmatch(p.name)
+        ):
+            for drive in sorted(date_dir.glob(f"{date_dir.name}_drive_*_sync")):
+                if drive.is_dir():
+                    self._drives[f"{date_dir.name}/{drive.name}"] = drive
+        if not self._drives:
+            raise DataFormatError(
+                f"KITTI raw root folder '{root_path}' holds no <date>/<date>_drive_XXXX_sync folders."
+            )
+        self._frames: dict[tuple[str, str], list[Path]] = {}
+        self._calib: dict[str, dict] = {}
+        self._velo_to_cam: dict[str, np.ndarray] = {}
+        self._poses: dict[str, np.ndarray | None] = {}
+
+    # -- helpers -----------------------------------------------------------------------
+    def _drive(self, sequence: str) -> Path:
+        drive = self._drives.get(sequence)
+        if drive is None:
+            raise DataFormatError(f"KITTI drive folder '{Path(self.root) / sequence}' is missing.")
+        return drive
+
+    def _images(self, sequence: str, side: str) -> list[Path]:
+        key = (sequence, check_side(side))
+        if key not in self._frames:
+            folder = self._drive(sequence) / f"image_0{_CAMERA[side]}" / "data"
+            self._frames[key] = numbered_files(folder, IMAGE_EXTENSIONS, "KITTI image")
+        return self._frames[key]
+
+    def _cam_calib(self, sequence: str) -> tuple[dict, Path]:
+        date = sequence.split("/")[0]
+        path = Path(self.root) / date / "calib_cam_to_cam.txt"
+        if date not in self._calib:
+            self._calib[date] = read_kitti_calib(path)
+        return self._calib[date], path
+
+    def projection(self, sequence: str, side: str = "l") -> np.ndarray:
+        """``(3, 4)`` ``P_rect_02`` (left) or ``P_rect_03`` (right) of the drive's date."""
+        calib, path = self._cam_calib(sequence)
+        return calib_matrix(calib, f"P_rect_0{_CAMERA[check_side(side)]}", (3, 4), path)
+
+    # -- SequenceLayout ----------------------------------------------------------------
+    def sequences(self) -> list[str]:
+        """Names ``<date>/<date>_drive_XXXX_sync`` of all drives, sorted."""
+        return sorted(self._drives)
+
+    def num_frames(self, sequence: str) -> int:
+        """Number of left images of the drive (frame ``k`` is file ``%010d`` of ``k``)."""
+        return len(self._images(sequence, "l"))
+
+    def image_path(self, sequence: str, frame: int, side: str = "l") -> Path:
+        """Path of a frame's image, built as monodepth2's ``get_image_path``."""
+        extension = self._images(sequence, "l")[0].suffix
+        return (
+            self._drive(sequence)
+            / f"image_0{_CAMERA[check_side(side)]}"
+            / "data"
+            / f"{frame:010d}{extension}"
+        )
+
+    def image(self, sequence: str, frame: int, side: str = "l") -> np.ndarray:
+        """``(H0, W0, 3)`` uint8 RGB of camera 2 (``l``) or 3 (``r``)."""
+        return read_rgb(self.image_path(sequence, frame, side), "KITTI image")
+
+    def intrinsics(self, sequence: str, side: str = "l") -> np.ndarray:
+        """``(3, 3)`` ``P_rect_02[:3, :3]`` (or ``P_rect_03``) of the drive's date."""
+        return self.projection(sequence, side)[:, :3].copy()
+
+    def velodyne_path(self, sequence: str, frame: int) -> Path:
+        """``<drive>/velodyne_points/data/%010d.bin``."""
+        return self._drive(sequence) / "velodyne_points" / "data" / f"{frame:010d}.bin"
+
+    def velodyne_depth(self, sequence: str, frame: int, side: str = "l") -> np.ndarray:
+        """``(H0, W0)`` float32 sparse depth of the frame's scan (:func:`velodyne_to_depth`),
+        at the ``S_rect_02`` image size like monodepth2."""
+        calib, path = self._cam_calib(sequence)
+        date = sequence.split("/")[0]
+        if date not in self._velo_to_cam:
+            velo_path = Path(self.root) / date / "calib_velo_to_cam.txt"
+            self._velo_to_cam[date] = velo_to_cam_transform(read_kitti_calib(velo_path), velo_path)
+        T_cam_velo = self._velo_to_cam[date]
+        width, height = calib_matrix(calib, "S_rect_02", (2,), path)
+        return velodyne_to_depth(
+            load_velodyne_points(self.velodyne_path(sequence, frame)),
+            self.projection(sequence, side),
+            calib_matrix(calib, "R_rect_00", (3, 3), path),
+            T_cam_velo,
+            (int(height), int(width)),
+            matlab_offset=self.velodyne_matlab_offset,
+        )
+
+    def depth_path(self, sequence: str, frame: int, side: str = "l") -> Path:
+        """``<drive>/proj_depth/groundtruth/image_0x/%010d.png`` as monodepth2's ``KITTIDepthDataset``."""
+        folder = (
+            self._drive(sequence)
+            / "proj_depth"
+            / "groundtruth"
+            / f"image_0{_CAMERA[check_side(side)]}"
+        )
+        return folder / f"{frame:010d}.png"
+
+    def depth(self, sequence: str, frame: int, side: str = "l") -> np.ndarray | None:
+        """``(H0, W0)`` float32 depth in metres (0 = invalid) from ``depth_source``.
+
+        ``proj_depth``: PNG / 256; ``None`` when the frame has no PNG but the drive has the
+        folder (the benchmark's unannotated first / last five frames).
+        """
+        if self.depth_source == "velodyne":
+            return self.velodyne_depth(sequence, frame, side)
+        path = self.depth_path(sequence, frame, side)
+        if not path.parent.is_dir():
+            raise DataFormatError(f"KITTI depth folder '{path.parent}' is missing.")
+        if not path.exists():
+            return None
+        return read_png_uint16(path, "KITTI depth PNG").astype(np.float32) / 256.0
+
+    def pose(self, sequence: str, frame: int) -> np.ndarray | None:
+        """``(4, 4)`` T_world_cam2 from ``<drive>/poses.txt``, or None when the drive has none."""
+        if sequence not in self._poses:
+            path = self._drive(sequence) / "poses.txt"
+            self._poses[sequence] = (
+                read_pose_file(path, self.num_frames(sequence)) if path.exists() else None
+            )
+        poses = self._poses[sequence]
+        return None if poses is None else poses[frame].copy()
+
+    def stereo(self, sequence: str) -> StereoRig | None:
+        """The rig of ``P_rect_02`` / ``P_rect_03`` (:func:`stereo_rig_from_projections`);
+        None when the drive has no ``image_03``."""
+        if not (self._drive(sequence) / "image_03" / "data").is_dir():
+            return None
+        return stereo_rig_from_projections(
+            self.projection(sequence, "l"), self.projection(sequence, "r")
+        )
+
+    def split(self, name: str) -> list[SplitEntry]:
+        """Entries of ``<split_dir>/<name>_files.txt``; each must name an existing drive and frame.
+
+        Raises:
+            DataFormatError: naming the split file and line otherwise.
+        """
+        path = self.split_dir / f"{name}_files.txt"
+        entries = []
+        for sequence, frame, side, line in read_split_file(path):
+            if sequence not in self._drives:
+                raise DataFormatError(
+                    f"Split file '{path}' line {line} names drive '{sequence}', which is not under '{self.root}'."
+                )
+            if not 0 <= frame < self.num_frames(sequence):
+                raise DataFormatError(
+                    f"Split file '{path}' line {line} names frame {frame} of '{sequence}', "
+                    f"which has {self.num_frames(sequence)} frames."
+                )
+            entries.append(SplitEntry(sequence, frame, side))
+        return entries
+
+
+def read_pose_file(path: str | Path, num_frames: int | None = None) -> np.ndarray:
+    """``(F, 4, 4)`` poses from a KITTI odometry-style file: one row-major 3x4 matrix per line.
+
+    Raises:
+        DataFormatError: naming ``path`` when a line does not hold 12 numbers or the number
+            of lines differs from ``num_frames``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(f"Pose file '{path}' is missing.")
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            values = [float(v) for v in line.split()]
+        except ValueError:
+            values = []
+        if len(values) != 12:
+            raise DataFormatError(f"Pose file '{path}' line {number} does not hold 12 numbers.")
+        rows.append(values)
+    if num_frames is not None and len(rows) != num_frames:
+        raise DataFormatError(f"Pose file '{path}' has {len(rows)} poses for {num_frames} frames.")
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :] = np.asarray(rows, dtype=np.float64).reshape(-1, 3, 4)
+    return poses

@@ -1,0 +1,412 @@
+"""Write rendered sequences in the real dataset layouts, so the readers of
+:mod:`depthstream.data.formats` (and monodepth2 / AF-SfMLearner) read them unchanged.
+
+* :func:`write_kitti_raw`: KITTI raw + ``proj_depth``. Camera 0 is the left camera and the
+  cameras are already rectified: ``R_rect_00 = I``, ``P_rect_00 = P_rect_02 = [K | 0]``,
+  ``P_rect_01 = P_rect_03 = [K | (-fx·B, 0, 0)]`` (so camera 2 coincides with camera 0,
+  where KITTI's sits 6 cm to its left). ``proj_depth/groundtruth`` holds the renderer's
+  *dense* depth (KITTI's benchmark ground truth is semi-dense accumulated LiDAR; dense
+  valid depth is a superset for training and evaluation). Depth and disparity PNGs are
+  ``round(v · 256)`` as uint16, 0 = invalid; values above 65535 / 256 are written invalid.
+* :func:`write_kitti_stereo2015`: one KITTI 2015 image id from two consecutive frames of a
+  stereo sequence, ``disp = fx · B / depth``; ``disp_noc_0`` keeps the pixels that pass a
+  left-right check against the right view's disparity (:func:`left_right_visible`).
+* :func:`write_scared`: AF-SfMLearner's SCARED tree (see :mod:`depthstream.data.formats.scared`),
+  with SCARED's ``scene_points`` TIFFs, ``frame_data`` JSONs and ``endoscope_calibration.yaml``.
+* :func:`write_split_files` and :func:`holdout_splits`: split files that hold out whole
+  sequences.
+
+Numbers in text files are written with 13 significant digits (``%.12e``), in KITTI's
+``KEY: v v v`` form with single spaces (monodepth2's ``read_calib_file`` splits on ``' '``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import tifffile
+import torch
+from PIL import Image
+
+from depthstream.data.formats.base import SplitEntry
+from depthstream.data.formats.kitti_raw import read_kitti_calib
+from depthstream.data.synth.velodyne import KITTI_T_CAM_VELO
+from depthstream.geometry import backproject, warp_by_disparity
+
+#: Baseline written when a driving sequence has no right camera (KITTI's, metres).
+KITTI_BASELINE = 0.54
+_CALIB_TIME = "depthstream synthetic"
+#: KITTI's IMU -> velodyne mount (rounded from 2011_09_26), for a complete calibration folder.
+_T_VELO_IMU = np.array(
+    [[1.0, 0.0, 0.0, -0.81], [0.0, 1.0, 0.0, 0.32], [0.0, 0.0, 1.0, -0.8], [0.0, 0.0, 0.0, 1.0]]
+)
+
+
+def _fmt(values) -> str:
+    return " ".join(f"{v:.12e}" for v in np.asarray(values, dtype=np.float64).ravel())
+
+
+def write_kitti_calib(path: str | Path, entries: dict[str, np.ndarray | str]) -> Path:
+    """Write ``KEY: v v v`` lines (row-major values; strings as they are), KITTI's text format."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = [
+        f"{key}: {value if isinstance(value, str) else _fmt(value)}"
+        for key, value in entries.items()
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def kitti_cam_to_cam(
+    K: np.ndarray, image_size: tuple[int, int], baseline: float
+) -> dict[str, np.ndarray | str]:
+    """The entries of a ``calib_cam_to_cam.txt`` for a rectified rig (see module).
+
+    Args:
+        K: ``(3, 3)`` intrinsics of both cameras.
+        image_size: ``(H, W)``.
+        baseline: metres; the right cameras (1 and 3) sit at ``+baseline`` along x.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    h, w = image_size
+    entries: dict[str, np.ndarray | str] = {
+        "calib_time": _CALIB_TIME,
+        "corner_dist": np.array([0.0995]),
+    }
+    for cam in range(4):
+        right = cam in (1, 3)
+        P = np.concatenate([K, np.zeros((3, 1))], axis=1)
+        if right:
+            P[0, 3] = -K[0, 0] * baseline
+        entries[f"S_0{cam}"] = np.array([w, h], dtype=np.float64)
+        entries[f"K_0{cam}"] = K
+        entries[f"D_0{cam}"] = np.zeros(5)
+        entries[f"R_0{cam}"] = np.eye(3)
+        entries[f"T_0{cam}"] = np.array([-baseline if right else 0.0, 0.0, 0.0])
+        entries[f"S_rect_0{cam}"] = np.array([w, h], dtype=np.float64)
+        entries[f"R_rect_0{cam}"] = np.eye(3)
+        entries[f"P_rect_0{cam}"] = P
+    return entries
+
+
+def encode_png_uint16(values: np.ndarray, scale: float = 256.0) -> np.ndarray:
+    """``round(values · scale)`` as uint16; 0 where a value is not positive and finite or
+    would overflow 65535 (the KITTI depth / disparity PNG encoding)."""
+    values = np.asarray(values, dtype=np.float64)
+    valid = np.isfinite(values) & (values > 0)
+    scaled = np.where(valid, np.round(np.where(valid, values, 0.0) * scale), 0.0)
+    scaled[scaled > 65535] = 0
+    return scaled.astype(np.uint16)
+
+
+def _write_png(path: Path, array: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(array).save(path)
+
+
+def _check_same_calibration(path: Path, entries: dict) -> None:
+    """Refuse to overwrite a date's calibration with a different one (drives share it)."""
+    if not path.exists():
+        return
+    old = read_kitti_calib(path)
+    for key, value in entries.items():
+        if isinstance(value, str):
+            continue
+        if not isinstance(old.get(key), np.ndarray) or not np.allclose(
+            old[key], np.ravel(value), rtol=1e-9
+        ):
+            raise ValueError(
+                f"KITTI calibration file '{path}' already holds a different {key}; use another date."
+            )
+
+
+def write_kitti_raw(
+    root: str | Path,
+    date: str,
+    drive: int,
+    seq,
+    velodyne_scans: list[np.ndarray] | None = None,
+    T_cam_velo: np.ndarray = KITTI_T_CAM_VELO,
+) -> Path:
+    """Write one rendered driving sequence as ``<root>/<date>/<date>_drive_%04d_sync``.
+
+    Writes (or checks, when the date already has them) ``calib_cam_to_cam.txt``,
+    ``calib_velo_to_cam.txt``, ``calib_imu_to_velo.txt``, then ``image_02`` / ``image_03``
+    PNGs, ``velodyne_points/data/%010d.bin`` (when ``velodyne_scans`` is given),
+    ``proj_depth/groundtruth/image_02`` / ``image_03`` (from the dense depth) and
+    ``poses.txt`` (row-major 3x4 ``T_world_cam2`` per line).
+
+    Args:
+        seq: a ``RenderedSequence`` (depth in metres).
+        velodyne_scans: one ``(N, 4)`` float32 scan per frame, in the velodyne frame.
+        T_cam_velo: the velodyne mount written to ``calib_velo_to_cam.txt``.
+
+    Returns:
+        The drive folder.
+    """
+    num_frames, height, width = seq.rgb.shape[:3]
+    if velodyne_scans is not None and len(velodyne_scans) != num_frames:
+        raise ValueError(f"velodyne_scans has {len(velodyne_scans)} scans for {num_frames} frames.")
+    date_dir = Path(root) / date
+    baseline = float(seq.baseline) if seq.baseline is not None else KITTI_BASELINE
+    cam_to_cam = kitti_cam_to_cam(seq.K, (height, width), baseline)
+    velo_to_cam = {
+        "calib_time": _CALIB_TIME,
+        "R": np.asarray(T_cam_velo)[:3, :3],
+        "T": np.asarray(T_cam_velo)[:3, 3],
+        "delta_f": np.zeros(2),
+        "delta_c": np.zeros(2),
+    }
+    imu_to_velo = {"calib_time": _CALIB_TIME, "R": _T_VELO_IMU[:3, :3], "T": _T_VELO_IMU[:3, 3]}
+    for name, entries in (
+        ("calib_cam_to_cam.txt", cam_to_cam),
+        ("calib_velo_to_cam.txt", velo_to_cam),
+        ("calib_imu_to_velo.txt", imu_to_velo),
+    ):
+        _check_same_calibration(date_dir / name, entries)
+        write_kitti_calib(date_dir / name, entries)
+
+    drive_dir = date_dir / f"{date}_drive_{drive:04d}_sync"
+    views = [("02", seq.rgb, seq.depth), ("03", seq.rgb_right, seq.depth_right)]
+    for frame in range(num_frames):
+        name = f"{frame:010d}"
+        for cam, rgb, depth in views:
+            if rgb is not None:
+                _write_png(
+                    drive_dir / f"image_{cam}" / "data" / f"{name}.png",
+                    np.asarray(rgb[frame], dtype=np.uint8),
+                )
+            if depth is not None:
+                _write_png(
+                    drive_dir / "proj_depth" / "groundtruth" / f"image_{cam}" / f"{name}.png",
+                    encode_png_uint16(depth[frame]),
+                )
+        if velodyne_scans is not None:
+            path = drive_dir / "velodyne_points" / "data" / f"{name}.bin"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.ascontiguousarray(velodyne_scans[frame], dtype=np.float32).reshape(-1, 4).tofile(
+                path
+            )
+    poses = np.asarray(seq.poses, dtype=np.float64)
+    (drive_dir / "poses.txt").write_text("".join(_fmt(p[:3, :4]) + "\n" for p in poses))
+    return drive_dir
+
+
+def disparity_from_depth(depth: np.ndarray, fx: float, baseline: float) -> np.ndarray:
+    """``(H, W)`` float32 disparity ``fx · B / depth`` in pixels, 0 where depth is invalid."""
+    depth = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(depth) & (depth > 0)
+    return np.where(valid, fx * baseline / np.where(valid, depth, 1.0), 0.0).astype(np.float32)
+
+
+def left_right_visible(
+    disp_left: np.ndarray, disp_right: np.ndarray, threshold: float = 1.0
+) -> np.ndarray:
+    """Left pixels that are seen by the right camera (KITTI's "non-occluded").
+
+    A left pixel ``u`` with disparity ``d_L(u) > 0`` is visible when ``u - d_L(u)`` falls
+    inside the right image and the right view's disparity there (bilinearly sampled with
+    :func:`~depthstream.geometry.warp_by_disparity`) agrees within ``threshold`` pixels:
+    otherwise something nearer covers it in the right view (or it left the view). Bilinear
+    sampling across a right-view depth edge mixes both sides and fails the check, so the
+    mask errs on the side of calling edge pixels occluded.
+
+    Args:
+        disp_left: ``(H, W)`` left disparity (pixels, 0 = invalid).
+        disp_right: ``(H, W)`` right disparity of the same frame.
+
+    Returns:
+        ``(H, W)`` bool.
+    """
+    left = torch.as_tensor(np.asarray(disp_left, dtype=np.float32))[None, None]
+    right = torch.as_tensor(np.asarray(disp_right, dtype=np.float32))[None, None]
+    sampled, inside = warp_by_disparity(right, left, padding_mode="zeros")
+    agree = (sampled - left).abs() <= threshold
+    return ((left > 0) & (inside > 0) & agree)[0, 0].numpy()
+
+
+def write_kitti_stereo2015(
+    root: str | Path, image_id: int, seq, frame: int = 0, subset: str = "training"
+) -> None:
+    """Write frames ``frame`` and ``frame + 1`` of a stereo sequence as KITTI 2015 image ``image_id``.
+
+    ``<subset>/image_2|image_3/%06d_10.png, _11.png``, ``disp_occ_0`` / ``disp_noc_0``
+    ``%06d_10.png`` (uint16 disparity · 256 of frame ``frame``, see module) and
+    ``calib_cam_to_cam/%06d.txt``.
+    """
+    if seq.rgb_right is None or seq.depth_right is None or seq.baseline is None:
+        raise ValueError(
+            "write_kitti_stereo2015 needs a stereo sequence (rgb_right, depth_right, baseline)."
+        )
+    if not 0 <= frame < len(seq.rgb) - 1:
+        raise ValueError(
+            f"frame must leave a next frame: 0 <= frame < {len(seq.rgb) - 1}, got {frame}."
+        )
+    base = Path(root) / subset
+    name = f"{image_id:06d}"
+    for offset, suffix in ((0, "_10"), (1, "_11")):
+        _write_png(
+            base / "image_2" / f"{name}{suffix}.png",
+            np.asarray(seq.rgb[frame + offset], dtype=np.uint8),
+        )
+        _write_png(
+            base / "image_3" / f"{name}{suffix}.png",
+            np.asarray(seq.rgb_right[frame + offset], dtype=np.uint8),
+        )
+    fx, baseline = float(seq.K[0, 0]), float(seq.baseline)
+    disp_left = disparity_from_depth(seq.depth[frame], fx, baseline)
+    disp_right = disparity_from_depth(seq.depth_right[frame], fx, baseline)
+    visible = left_right_visible(disp_left, disp_right)
+    _write_png(base / "disp_occ_0" / f"{name}_10.png", encode_png_uint16(disp_left))
+    _write_png(
+        base / "disp_noc_0" / f"{name}_10.png", encode_png_uint16(np.where(visible, disp_left, 0.0))
+    )
+    write_kitti_calib(
+        base / "calib_cam_to_cam" / f"{name}.txt",
+        kitti_cam_to_cam(seq.K, seq.rgb.shape[1:3], baseline),
+    )
+
+
+def _opencv_yaml(matrices: dict[str, np.ndarray]) -> str:
+    """OpenCV ``FileStorage`` YAML text of named float64 matrices."""
+    lines = ["%YAML:1.0", "---"]
+    for key, value in matrices.items():
+        value = np.atleast_2d(np.asarray(value, dtype=np.float64))
+        data = ", ".join(repr(float(v)) for v in value.ravel())
+        lines += [
+            f"{key}: !!opencv-matrix",
+            f"   rows: {value.shape[0]}",
+            f"   cols: {value.shape[1]}",
+            "   dt: d",
+            f"   data: [ {data} ]",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def _scene_points(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``(H, W, 3)`` float32 camera-frame XYZ of a depth map, zeros where depth is invalid."""
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float64)
+    h, w = d.shape
+    points = backproject(
+        torch.from_numpy(d)[None, None], torch.from_numpy(np.asarray(K, dtype=np.float64))[None]
+    )
+    return points[0].T.reshape(h, w, 3).numpy().astype(np.float32)
+
+
+def write_scared(root: str | Path, dataset: int, keyframe: int, seq, first_number: int = 1) -> Path:
+    """Write one rendered endoscopy sequence as ``<root>/dataset<N>/keyframe<M>`` (AF-SfMLearner).
+
+    Frame ``f`` is ``image_02/data/%010d.png`` of ``first_number + f`` (AF-SfMLearner numbers
+    from 1) and ``scene_points%06d.tiff`` / ``frame_data%06d.json`` of ``f``. ``scene_points`` is
+    ``(2H, W, 3)`` float32 XYZ in mm in the left camera's frame: the left view's points on top,
+    the right view's (moved into the left frame) below, zeros without a right view.
+    ``camera-pose`` is ``T_cam_world`` (mm); ``endoscope_calibration.yaml`` and
+    ``camera-calibration`` hold K for both views, zero distortion, ``R = I``, ``T = (-B, 0, 0)``.
+
+    Returns:
+        The keyframe folder.
+    """
+    num_frames, height, width = seq.rgb.shape[:3]
+    folder = Path(root) / f"dataset{dataset}" / f"keyframe{keyframe}"
+    K = np.asarray(seq.K, dtype=np.float64)
+    baseline = float(seq.baseline) if seq.baseline is not None else 0.0
+    R, T = np.eye(3), np.array([[-baseline], [0.0], [0.0]])
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "endoscope_calibration.yaml").write_text(
+        _opencv_yaml(
+            {"M1": K, "D1": np.zeros((1, 5)), "M2": K, "D2": np.zeros((1, 5)), "R": R, "T": T}
+        )
+    )
+    calibration = {
+        "KL": K.tolist(),
+        "KR": K.tolist(),
+        "DL": [[0.0] * 5],
+        "DR": [[0.0] * 5],
+        "R": R.tolist(),
+        "T": T.tolist(),
+    }
+    data = folder / "image_02" / "data"
+    (data / "groundtruth").mkdir(parents=True, exist_ok=True)
+    (data / "frame_data").mkdir(parents=True, exist_ok=True)
+    for f in range(num_frames):
+        name = f"{first_number + f:010d}.png"
+        _write_png(data / name, np.asarray(seq.rgb[f], dtype=np.uint8))
+        if seq.rgb_right is not None:
+            _write_png(
+                folder / "image_03" / "data" / name, np.asarray(seq.rgb_right[f], dtype=np.uint8)
+            )
+        points = np.zeros((2 * height, width, 3), dtype=np.float32)
+        points[:height] = _scene_points(seq.depth[f], K)
+        if seq.depth_right is not None:
+            right = _scene_points(seq.depth_right[f], K)
+            valid = np.any(right != 0, axis=2)
+            right[..., 0] += baseline  # right camera -> left camera: X_left = X_right + (B, 0, 0)
+            points[height:] = np.where(valid[..., None], right, 0.0)
+        tifffile.imwrite(
+            data / "groundtruth" / f"scene_points{f:06d}.tiff", points, photometric="rgb"
+        )
+        frame_data = {
+            "camera-pose": np.linalg.inv(np.asarray(seq.poses[f], dtype=np.float64)).tolist(),
+            "camera-calibration": calibration,
+            "timestamp": f,
+        }
+        (data / "frame_data" / f"frame_data{f:06d}.json").write_text(json.dumps(frame_data))
+    return folder
+
+
+def holdout_splits(
+    sequences: list[str], num_frames: list[int], sides: tuple[str, ...] = ("l",)
+) -> dict[str, list[SplitEntry]]:
+    """Train / val / test entries that hold out whole sequences (monodepth2 convention).
+
+    The last sequence is ``test``; with three or more, the one before it is ``val`` and the
+    rest ``train``. With two, ``val`` reuses the test sequence; with one, all three splits
+    are that sequence (nothing can be held out). Each entry is a frame with both neighbours
+    (``1 .. F-2``, so ``t - 1`` and ``t + 1`` exist; every frame when ``F < 3``), once per side.
+    """
+    if not sequences or len(sequences) != len(num_frames):
+        raise ValueError(
+            "holdout_splits needs one frame count per sequence, and at least one sequence."
+        )
+    n = len(sequences)
+    test = [n - 1]
+    val = [n - 2] if n >= 3 else test
+    train = list(range(n - 2)) if n >= 3 else ([0] if n == 2 else test)
+
+    def entries(indices: list[int]) -> list[SplitEntry]:
+        out = []
+        for i in indices:
+            frames = range(1, num_frames[i] - 1) if num_frames[i] >= 3 else range(num_frames[i])
+            out += [SplitEntry(sequences[i], f, side) for f in frames for side in sides]
+        return out
+
+    return {"train": entries(train), "val": entries(val), "test": entries(test)}
+
+
+def write_split_files(
+    split_dir: str | Path,
+    splits: dict[str, list[SplitEntry]],
+    frame_offset: int = 0,
+    separator: str = " ",
+) -> dict[str, Path]:
+    """Write ``<split_dir>/<name>_files.txt``, one ``<sequence> <frame + offset> <side>`` line per entry.
+
+    ``frame_offset`` turns layout frame indices into file numbers (1 for AF-SfMLearner's
+    SCARED tree, 0 for KITTI); AF-SfMLearner's endovis files use ``separator="\\t"``.
+    """
+    split_dir = Path(split_dir)
+    split_dir.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, entries in splits.items():
+        path = split_dir / f"{name}_files.txt"
+        path.write_text(
+            "".join(
+                f"{e.sequence}{separator}{e.frame + frame_offset}{separator}{e.side}\n"
+                for e in entries
+            )
+        )
+        paths[name] = path
+    return paths
