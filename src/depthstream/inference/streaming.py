@@ -1,0 +1,152 @@
+"""Online (frame-by-frame) depth with a stateful network, and the batched clip forward.
+
+The recurrent-attention paper's online setting (eq. 5): the depth of frame ``t`` depends on
+the current image and the recurrent state carried over from frames ``1 .. t-1``.
+:func:`forward_clip` runs that recursion over a ``(B, T, 3, H, W)`` clip (training and
+offline evaluation); :class:`Streamer` runs it one frame at a time (a camera, a video) and
+keeps the state between calls. Both give the same depths for the same frames.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+from torch import Tensor, nn
+
+# the encoder's total stride: the decoder's skip levels need sizes divisible by it
+SIZE_MULTIPLE = 32
+
+
+def forward_clip(
+    model: nn.Module, clip: Tensor, state: Any = None
+) -> tuple[Tensor, list[dict[str, Any]], Any]:
+    """Run a depth network over a clip, frame after frame, carrying the bottleneck state.
+
+    Gradients flow through the whole clip (truncated back-propagation through time over
+    ``T`` frames, the paper's 10-frame training sub-sequences); wrap the call in
+    ``torch.no_grad()`` for evaluation.
+
+    Args:
+        model: a ``DepthNet``-like module, ``model(image (B, 3, H, W), state) -> {"depth", "state", ...}``.
+        clip: ``(B, T, 3, H, W)`` frames in [0, 1], oldest first.
+        state: the state before the first frame; ``None`` starts a new sequence.
+
+    Returns:
+        ``(depths (B, T, 1, H, W), outputs, final_state)`` where ``outputs[t]`` is the
+        model's output dict for frame ``t`` and ``final_state`` the state after the last frame.
+    """
+    if clip.dim() != 5 or clip.shape[2] != 3:
+        raise ValueError(f"clip must have shape (B, T, 3, H, W), got {tuple(clip.shape)}.")
+    outputs: list[dict[str, Any]] = []
+    for t in range(clip.shape[1]):
+        out = model(clip[:, t], state)
+        state = out["state"]
+        outputs.append(out)
+    depths = torch.stack([o["depth"] for o in outputs], dim=1)
+    return depths, outputs, state
+
+
+def frame_to_tensor(frame: np.ndarray | Image.Image | Tensor) -> Tensor:
+    """An RGB frame as a float32 ``(3, H, W)`` tensor in [0, 1].
+
+    Accepts a ``(H, W, 3)`` uint8 numpy array (or float in [0, 1]), a PIL image (converted
+    to RGB), or a ``(3, H, W)`` tensor (float in [0, 1], or uint8).
+    """
+    if isinstance(frame, Image.Image):
+        frame = np.asarray(frame.convert("RGB"))
+    if isinstance(frame, np.ndarray):
+        if frame.ndim != 3 or frame.shape[2] != 3:
+            raise ValueError(f"a numpy frame must have shape (H, W, 3), got {frame.shape}.")
+        tensor = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)
+    elif isinstance(frame, Tensor):
+        if frame.dim() != 3 or frame.shape[0] != 3:
+            raise ValueError(f"a tensor frame must have shape (3, H, W), got {tuple(frame.shape)}.")
+        tensor = frame
+    else:
+        raise ValueError(
+            f"a frame must be a numpy array, a PIL image or a tensor, got {type(frame).__name__}."
+        )
+    if tensor.dtype == torch.uint8:
+        return tensor.float() / 255.0
+    return tensor.float()
+
+
+class Streamer:
+    """Stateful frame-by-frame depth: each :meth:`step` continues the sequence of the previous ones.
+
+    The network input size is, in this order: ``input_size`` if given, else the model's
+    ``input_size`` attribute (``(H, W)``) if it records one, else the frame's own size
+    rounded to the nearest multiple of 32 (at least 32). Frames are resized to it
+    (bilinear, antialiased), and the depth is resized back to the frame's size (bilinear
+    on depth).
+
+    Args:
+        model: a ``DepthNet``; it is put in eval mode (and moved to ``device`` if given).
+        device: where to run; default: where the model's parameters are.
+        input_size: ``(H, W)`` the network runs at, e.g. its training size ``(192, 640)``.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        device: torch.device | str | None = None,
+        input_size: tuple[int, int] | None = None,
+    ):
+        if device is not None:
+            model = model.to(device)
+        self.model = model.eval()
+        param = next(model.parameters(), None)
+        self.device = (
+            torch.device(device)
+            if device is not None
+            else (param.device if param is not None else torch.device("cpu"))
+        )
+        size = input_size if input_size is not None else getattr(model, "input_size", None)
+        if size is not None:
+            if len(size) != 2 or any(int(s) < 1 for s in size):
+                raise ValueError(f"input_size must be (height, width), got {size!r}.")
+            size = (int(size[0]), int(size[1]))
+        self.input_size: tuple[int, int] | None = size
+        self.state: Any = None
+        self.frame_index = 0
+
+    def reset(self) -> None:
+        """Start a new sequence: forget the recurrent state (the next frame uses the initial state)."""
+        self.state = None
+        self.frame_index = 0
+
+    def _network_size(self, height: int, width: int) -> tuple[int, int]:
+        if self.input_size is not None:
+            return self.input_size
+        h, w = (
+            max(SIZE_MULTIPLE, SIZE_MULTIPLE * round(s / SIZE_MULTIPLE)) for s in (height, width)
+        )
+        return h, w
+
+    def step(self, frame: np.ndarray | Image.Image | Tensor) -> np.ndarray:
+        """Depth of the next frame of the sequence, ``(H, W)`` float32 at the frame's resolution.
+
+        Args:
+            frame: ``(H, W, 3)`` uint8 array, PIL image, or ``(3, H, W)`` tensor in [0, 1].
+        """
+        image = frame_to_tensor(frame).to(self.device).unsqueeze(0)
+        height, width = image.shape[-2:]
+        size = self._network_size(height, width)
+        with torch.inference_mode():
+            if (height, width) != size:
+                image = F.interpolate(
+                    image, size=size, mode="bilinear", align_corners=False, antialias=True
+                )
+            out = self.model(image, self.state)
+            self.state = out["state"]
+            depth = out["depth"]
+            if depth.shape[-2:] != (height, width):
+                depth = F.interpolate(
+                    depth, size=(height, width), mode="bilinear", align_corners=False
+                )
+        self.frame_index += 1
+        return depth[0, 0].float().cpu().numpy()
