@@ -66,7 +66,9 @@ class ModelConfig:
     """Which parts the depth network is built from (names resolve in ``models.registry``)."""
 
     encoder: str = "resnet18"
+    encoder_args: dict[str, Any] = field(default_factory=dict)  # e.g. {output_stride: 16}
     pretrained: str = "none"  # none | imagenet | path to a torchvision state-dict file
+    init_from: str = ""  # a trained checkpoint whose matching weights are copied in first
     bottleneck: str = "identity"
     bottleneck_args: dict[str, Any] = field(default_factory=dict)
     decoder: str = "unet"

@@ -17,24 +17,18 @@ from depthstream.config import EvalConfig, ExperimentConfig
 from depthstream.data import sample as keys
 from depthstream.losses.supervised import supervised_depth_loss
 from depthstream.models.depth_net import disp_to_depth
+from depthstream.models.sequence import forward_clip
 
 
 def forward_frames(model: nn.Module, images: Tensor) -> dict[str, Any]:
     """Run ``model`` on ``(B, 3, H, W)`` frames, or on ``(B, T, 3, H, W)`` clips frame by frame
-    carrying the recurrent state; clip outputs are flattened to ``B·T`` in time-major-within-batch
-    order ``(b, t) → b·T + t``, matching :func:`flatten_clip`."""
+    carrying the recurrent state (:func:`depthstream.models.sequence.forward_clip`); clip
+    outputs are flattened to ``B·T`` in the order of :func:`flatten_clip`."""
     if images.dim() == 4:
         return model(images)
-    b, t = images.shape[:2]
-    state = None
-    per_step = []
-    for i in range(t):
-        out = model(images[:, i], state)
-        state = out.get("state")
-        per_step.append(out)
+    depths, per_step, state = forward_clip(model, images)
     disp = [torch.stack([o["disp"][s] for o in per_step], dim=1).flatten(0, 1) for s in range(len(per_step[0]["disp"]))]
-    depth = torch.stack([o["depth"] for o in per_step], dim=1).flatten(0, 1)
-    return {"disp": disp, "depth": depth, "state": state}
+    return {"disp": disp, "depth": depths.flatten(0, 1), "state": state}
 
 
 def flatten_clip(x: Tensor) -> Tensor:
