@@ -52,6 +52,11 @@ def train_experiment(cfg: ExperimentConfig, resume: bool = False, on_step=None) 
     if val_set is not None and len(val_set) == 0:
         val_set = None
     model = build_depth_net(cfg.model)
+    if cfg.model.init_from and not resume:
+        from depthstream.models.preload import preload_weights
+
+        copied = preload_weights(model, cfg.model.init_from)
+        print(f"initialised {len(copied)} tensors of the encoder and decoder from {cfg.model.init_from}")
     extra = {"input_size": [cfg.data.height, cfg.data.width], "data_config": to_dict(cfg.data)}
     return fit(
         cfg,
