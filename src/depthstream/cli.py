@@ -7,6 +7,7 @@ sentence and exit with status 2; there is no traceback for them.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -30,6 +31,12 @@ EPILOGS = {
     "quickstart": """examples:
   depthstream quickstart                      # render, train ~5 min on the CPU, evaluate, write a video
   depthstream quickstart --out /tmp/qs train.epochs=2""",
+    "reconstruct": """examples:
+  depthstream reconstruct runs/endo/best.pt --input clip.mp4 --intrinsics 1035,1035,640,512 --out recon
+  depthstream reconstruct runs/endo/best.pt --data data/scared_synth --format scared --sequence dataset1/keyframe1
+  depthstream reconstruct --data data/scared_synth --format scared --sequence dataset1/keyframe1 --gt-depth --gt-pose""",
+    "export": """examples:
+  depthstream export runs/quickstart/best.pt --out model.onnx     # recurrent models get explicit state inputs/outputs""",
     "benchmark": """examples:
   depthstream benchmark                       # ResNet-18 U-Net at 192x640: ms/frame per inference path
   depthstream benchmark --height 96 --width 320 --repeats 5""",
@@ -90,6 +97,28 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=10.0, help="frame rate of a written video")
     p.add_argument("--device", default="auto")
 
+    p = add("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.")
+    p.add_argument("checkpoint", nargs="?", help="trained model (omit with --gt-depth --gt-pose)")
+    p.add_argument("--input", help="a video file or a folder of frames")
+    p.add_argument("--intrinsics", help="fx,fy,cx,cy at the input resolution, or a 3x3 text file (with --input)")
+    p.add_argument("--data", help="dataset root (instead of --input)")
+    p.add_argument("--format", default="scared", choices=["kitti_raw", "scared"])
+    p.add_argument("--sequence", help="sequence of the dataset, e.g. dataset1/keyframe1")
+    p.add_argument("--gt-depth", action="store_true", help="use the dataset's ground-truth depth")
+    p.add_argument("--gt-pose", action="store_true", help="use the dataset's ground-truth poses")
+    p.add_argument("--out", default="reconstruction", help="output folder")
+    p.add_argument("--stride", type=int, default=1, help="use every n-th frame")
+    p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0: all)")
+    p.add_argument("--voxel-size", type=float, default=None, help="voxel size in the depth unit (default: extent/192)")
+    p.add_argument("--max-depth", type=float, default=None, help="ignore depth beyond this")
+    p.add_argument("--device", default="auto")
+
+    p = add("export", "Export a checkpoint to ONNX (state as explicit inputs/outputs for recurrent models).")
+    p.add_argument("checkpoint")
+    p.add_argument("--out", required=True, help="the .onnx file to write")
+    p.add_argument("--height", type=int, default=0, help="input height (default: the training size)")
+    p.add_argument("--width", type=int, default=0, help="input width (default: the training size)")
+
     p = add("benchmark", "Time the depth network's inference paths on this machine.")
     p.add_argument("--height", type=int, default=192)
     p.add_argument("--width", type=int, default=640)
@@ -111,7 +140,7 @@ def _synth(args: argparse.Namespace) -> None:
     root = synthesize(
         scene=args.scene, out=args.out, sequences=args.sequences, frames=args.frames,
         height=args.height, width=args.width, seed=args.seed, device=args.device,
-        stereo2015=args.stereo2015, velodyne=not args.no_velodyne, progress=True,
+        layout="kitti_stereo2015" if args.stereo2015 else None, velodyne=not args.no_velodyne, progress=True,
     )
     print(f"wrote {args.scene} dataset to {root}")
 
@@ -164,6 +193,64 @@ def _predict(args: argparse.Namespace) -> None:
     print(f"wrote {len(outputs.raw)} depth map(s): colour-mapped to {where}, raw ({args.raw}) to {outputs.raw[0].parent}")
 
 
+def _reconstruct(args: argparse.Namespace) -> None:
+    from depthstream.reconstruction.pipeline import reconstruct_from_layout
+
+    if (args.input is None) == (args.data is None):
+        raise ValueError("give either --input (a video or a folder of frames) or --data with --sequence.")
+    gt_only = args.gt_depth and args.gt_pose
+    if args.checkpoint is None and not gt_only:
+        raise ValueError("a checkpoint is needed unless both --gt-depth and --gt-pose are given.")
+    depth_fn = pose_fn = None
+    if args.checkpoint is not None and not args.gt_depth:
+        from depthstream.inference.predictor import DepthPredictor
+
+        predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device)
+        depth_fn = predictor.predict
+    if args.checkpoint is not None and not args.gt_pose:
+        from depthstream.inference.pose import PosePredictor
+
+        pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
+    if args.input is not None:
+        if args.gt_depth or args.gt_pose:
+            raise ValueError("--gt-depth and --gt-pose need a dataset (--data), not a video.")
+        if args.intrinsics is None:
+            raise ValueError("--intrinsics fx,fy,cx,cy (or a 3x3 text file) is needed with --input.")
+        from depthstream.data.formats import open_layout
+
+        intrinsics = args.intrinsics
+        if "," in intrinsics:
+            intrinsics = [float(v) for v in intrinsics.split(",")]
+        layout = open_layout("video", args.input, intrinsics=intrinsics)
+        sequence = layout.sequences()[0]
+    else:
+        from depthstream.data.formats import open_layout
+
+        layout = open_layout(args.format, args.data)
+        sequence = args.sequence or layout.sequences()[0]
+    frame_range = (0, args.max_frames) if args.max_frames > 0 else None
+    outputs = reconstruct_from_layout(
+        layout, sequence, args.out, use_gt_depth=args.gt_depth, use_gt_pose=args.gt_pose,
+        depth_fn=depth_fn, pose_fn=pose_fn, frame_range=frame_range, stride=args.stride,
+        voxel_size=args.voxel_size, max_depth=args.max_depth, device=args.device,
+    )
+    print(
+        f"fused {outputs.num_frames} frames of {sequence} ({outputs.num_faces} faces, voxel {outputs.voxel_size:.4g}); "
+        f"wrote {outputs.mesh}, {outputs.point_cloud}, {outputs.trajectory}, {outputs.preview}"
+    )
+
+
+def _export(args: argparse.Namespace) -> None:
+    from depthstream.inference.export import export_onnx
+    from depthstream.inference.predictor import DepthPredictor
+
+    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device="cpu")
+    height = args.height or predictor.input_size[0]
+    width = args.width or predictor.input_size[1]
+    path = export_onnx(predictor.model, args.out, height, width)
+    print(f"wrote {path} (input 'image' 1x3x{height}x{width}; output 'depth')")
+
+
 def _benchmark(args: argparse.Namespace) -> None:
     from depthstream.inference.speed import print_inference_table
 
@@ -181,6 +268,8 @@ COMMANDS = {
     "train": _train,
     "evaluate": _evaluate,
     "predict": _predict,
+    "reconstruct": _reconstruct,
+    "export": _export,
     "benchmark": _benchmark,
     "quickstart": _quickstart,
 }
@@ -201,6 +290,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         COMMANDS[args.command](args)
     except _user_errors() as err:
+        if os.environ.get("DEPTHSTREAM_DEBUG"):
+            raise
         message = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
         print(f"depthstream {args.command}: error: {message}", file=sys.stderr)
         return 2
