@@ -38,7 +38,7 @@ def to_tensor_image(image: np.ndarray | Image.Image | torch.Tensor) -> torch.Ten
     if array.ndim != 3 or array.shape[2] not in (3, 4):
         raise ValueError(f"expected an RGB image of shape (H, W, 3), got {array.shape}.")
     array = array[..., :3]
-    x = torch.from_numpy(np.ascontiguousarray(array)).permute(2, 0, 1).float()
+    x = torch.from_numpy(np.array(array, copy=True)).permute(2, 0, 1).float()
     if array.dtype == np.uint8:
         x = x / 255.0
     return x.unsqueeze(0)
@@ -66,7 +66,7 @@ class DepthPredictor:
     def from_checkpoint(cls, path: str | Path, device: str = "auto") -> DepthPredictor:
         """Load a checkpoint written by ``depthstream train`` (``best.pt`` or ``last.pt``)."""
         ckpt = load_checkpoint(path)
-        model = DepthNet.from_checkpoint_payload(ckpt, source=str(path))
+        model = DepthNet.from_payload(ckpt, source=str(path))
         size = ckpt.get("input_size") or [192, 640]
         return cls(model, (size[0], size[1]), device=device)
 
