@@ -1,0 +1,149 @@
+"""The multi-scale DispNet / U-Net decoder (monodepth2's ``DepthDecoder``).
+
+Up-convolution blocks in the manner of DispNet (Mayer et al. 2016) as monodepth2 writes
+them: at each level ``i = 4 … 0`` a 3×3 conv + ELU, ×2 upsampling, concatenation with the
+encoder's level ``i-1`` (skip connection), another 3×3 conv + ELU, and at the output
+scales a 3×3 conv + sigmoid head. All 3×3 convs use reflection padding.
+
+One generalisation of monodepth2: each level is upsampled *to the size of its skip
+feature* (×2 at the last level), not by a fixed factor 2. For the usual stride-32 pyramid
+that is the same thing (and the same values); it also lets the decoder follow a dilated
+encoder (output stride 16 or 8), whose coarse levels share one resolution, and inputs
+whose size is not a multiple of 32.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from depthstream.models.registry import register_decoder
+
+DECODER_CHANNELS = (16, 32, 64, 128, 256)
+
+
+class Conv3x3(nn.Sequential):
+    """3×3 convolution with reflection padding (monodepth2 ``Conv3x3``): ``(B, C_in, H, W) → (B, C_out, H, W)``."""
+
+    def __init__(self, in_channels: int, out_channels: int):
+        super().__init__(nn.ReflectionPad2d(1), nn.Conv2d(in_channels, out_channels, 3))
+
+
+class ConvBlock(nn.Sequential):
+    """:class:`Conv3x3` followed by ELU (monodepth2 ``ConvBlock``)."""
+
+    def __init__(self, in_channels: int, out_channels: int):
+        super().__init__(Conv3x3(in_channels, out_channels), nn.ELU(inplace=True))
+
+
+class DepthDecoder(nn.Module):
+    """monodepth2's ``DepthDecoder``: sigmoid maps at scales ``0 … num_scales-1``.
+
+    Args:
+        in_channels: channels of the five input levels, finest first (the encoder's
+            ``num_ch_enc`` or the bottleneck's ``out_channels``).
+        num_scales: number of output scales (1–5); scale ``s`` has resolution ``H / 2^s``.
+        num_output_channels: channels of each head (1 for depth; 2 for stereo methods that
+            predict left and right disparities).
+        upsample_mode: ``"nearest"`` (monodepth2) or ``"bilinear"``.
+        channels: decoder channels per level, ``[16, 32, 64, 128, 256]`` as in monodepth2.
+        use_skips: concatenate encoder levels (U-Net skips).
+    """
+
+    def __init__(
+        self,
+        in_channels: Sequence[int],
+        num_scales: int = 4,
+        num_output_channels: int = 1,
+        upsample_mode: str = "nearest",
+        channels: Sequence[int] = DECODER_CHANNELS,
+        use_skips: bool = True,
+    ):
+        super().__init__()
+        in_channels, channels = [int(c) for c in in_channels], [int(c) for c in channels]
+        if len(in_channels) != 5 or len(channels) != 5:
+            raise ValueError(
+                f"the decoder needs five levels, got in_channels={in_channels} and channels={channels}."
+            )
+        if not 1 <= num_scales <= 5:
+            raise ValueError(f"num_scales must be between 1 and 5, got {num_scales}.")
+        if upsample_mode not in ("nearest", "bilinear"):
+            raise ValueError(
+                f"upsample_mode must be 'nearest' or 'bilinear', got {upsample_mode!r}."
+            )
+        if num_output_channels < 1:
+            raise ValueError(f"num_output_channels must be at least 1, got {num_output_channels}.")
+        self.in_channels = in_channels
+        self.channels = channels
+        self.num_scales = num_scales
+        self.num_output_channels = num_output_channels
+        self.upsample_mode = upsample_mode
+        self.use_skips = use_skips
+        self.upconv0 = nn.ModuleList()
+        self.upconv1 = nn.ModuleList()
+        for i in range(5):  # index i = decoder level i (resolution of encoder level i - 1)
+            c_in = in_channels[-1] if i == 4 else channels[i + 1]
+            self.upconv0.append(ConvBlock(c_in, channels[i]))
+            c_in = channels[i] + (in_channels[i - 1] if use_skips and i > 0 else 0)
+            self.upconv1.append(ConvBlock(c_in, channels[i]))
+        self.heads = nn.ModuleList(
+            Conv3x3(channels[s], num_output_channels) for s in range(num_scales)
+        )
+
+    def _upsample(self, x: Tensor, size: torch.Size | None) -> Tensor:
+        align = False if self.upsample_mode == "bilinear" else None
+        if size is None:
+            return F.interpolate(x, scale_factor=2.0, mode=self.upsample_mode, align_corners=align)
+        if x.shape[-2:] == size:
+            return x
+        return F.interpolate(x, size=size, mode=self.upsample_mode, align_corners=align)
+
+    def forward(self, features: list[Tensor]) -> list[Tensor]:
+        """Sigmoid maps from a five-level pyramid ``features`` (finest first).
+
+        Returns:
+            ``num_scales`` tensors ``(B, num_output_channels, H / 2^s, W / 2^s)`` in (0, 1),
+            index ``s`` = scale ``s`` (finest first), where ``H / 2`` is the size of ``features[0]``.
+        """
+        if len(features) != 5:
+            raise ValueError(f"the decoder needs five feature levels, got {len(features)}.")
+        outputs: list[Tensor] = [features[0]] * self.num_scales  # placeholders, all replaced
+        x = features[-1]
+        for i in range(4, -1, -1):
+            x = self.upconv0[i](x)
+            skip = features[i - 1] if i > 0 else None
+            x = self._upsample(x, skip.shape[-2:] if skip is not None else None)
+            if self.use_skips and skip is not None:
+                x = torch.cat([x, skip], 1)
+            x = self.upconv1[i](x)
+            if i < self.num_scales:
+                outputs[i] = self._head(i, x)
+        return outputs
+
+    def _head(self, s: int, x: Tensor) -> Tensor:
+        """Sigmoid head of scale ``s``, always in fp32.
+
+        Under bf16/fp16 autocast a rounded logit ``x`` moves ``σ`` by ``(1 - σ)·|x|·2^-8``
+        relatively, and depth ``1/(aσ+b)`` by about as much: ~1 % at KITTI depths
+        (logits near -5). The head is one small conv, so it runs in fp32.
+        """
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            return torch.sigmoid(self.heads[s](x.float()))
+
+
+@register_decoder("unet")
+def unet(
+    in_channels: list[int],
+    num_scales: int = 4,
+    num_output_channels: int = 1,
+    upsample_mode: str = "nearest",
+    channels: Sequence[int] = DECODER_CHANNELS,
+    use_skips: bool = True,
+) -> DepthDecoder:
+    """Builder for :class:`DepthDecoder` (config ``model.decoder: unet``, args in ``model.decoder_args``)."""
+    return DepthDecoder(
+        in_channels, num_scales, num_output_channels, upsample_mode, channels, use_skips
+    )
