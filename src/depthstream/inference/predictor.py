@@ -54,21 +54,25 @@ class DepthPredictor:
         device: ``"auto"`` picks CUDA when available.
     """
 
-    def __init__(self, model: DepthNet, input_size: tuple[int, int], device: str = "auto"):
+    def __init__(self, model: DepthNet, input_size: tuple[int, int], device: str = "auto", precision: str = "auto"):
+        from depthstream.models.depth_net import optimize_for_inference
         from depthstream.training.trainer import select_device
 
         self.device = select_device(device)
         self.model = model.to(self.device).eval()
+        # the default inference path: channels_last + inference_mode, bf16 autocast on CPUs
+        # with native bf16 (fp16 on CUDA); see benchmarks/bench_depth_net.py
+        self.runner = optimize_for_inference(self.model, precision)
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.stateful = bool(getattr(getattr(model, "bottleneck", None), "stateful", False))
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str = "auto") -> DepthPredictor:
+    def from_checkpoint(cls, path: str | Path, device: str = "auto", precision: str = "auto") -> DepthPredictor:
         """Load a checkpoint written by ``depthstream train`` (``best.pt`` or ``last.pt``)."""
         ckpt = load_checkpoint(path)
         model = DepthNet.from_payload(ckpt, source=str(path))
         size = ckpt.get("input_size") or [192, 640]
-        return cls(model, (size[0], size[1]), device=device)
+        return cls(model, (size[0], size[1]), device=device, precision=precision)
 
     def _prepare(self, image: Any) -> tuple[torch.Tensor, tuple[int, int]]:
         x = to_tensor_image(image).to(self.device)
@@ -85,7 +89,7 @@ class DepthPredictor:
         stream; :class:`depthstream.inference.streaming.Streamer` does this for you.
         """
         x, original = self._prepare(image)
-        out = self.model(x, state) if self.stateful else self.model(x)
+        out = self.runner(x, state)
         depth = out["depth"]
         if original != self.input_size:
             depth = F.interpolate(depth, size=original, mode="bilinear", align_corners=False)
