@@ -22,26 +22,22 @@ CPU), train (images/s).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import io
 import os
-import platform
-import statistics
 import time
 import warnings
 from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
-from torch.utils.flop_counter import FlopCounterMode
 
 from depthstream.config import ModelConfig
+from depthstream.inference.speed import count_gflops, machine_description, time_ms, time_round_robin
 from depthstream.losses import supervised_depth_loss
 from depthstream.models import DepthNet, build_depth_net, disp_to_depth
 
 ALL_VARIANTS = ("eager", "inference_cl", "bf16", "fp16", "jit", "compile", "onnx", "train")
-CPU_FLAGS = ("avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "avx512_fp16")
 
 
 class DepthOnly(nn.Module):
@@ -53,74 +49,6 @@ class DepthOnly(nn.Module):
 
     def forward(self, image: Tensor) -> Tensor:
         return self.net(image)["depth"]
-
-
-def machine_description(device: torch.device) -> str:
-    """Processor name, torch threads, relevant CPU flags, load average (and GPU name)."""
-    model_name = ""
-    flags: set[str] = set()
-    with contextlib.suppress(OSError):
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name") and not model_name:
-                    model_name = line.split(":", 1)[1].strip()
-                if line.startswith("flags"):
-                    flags = set(line.split(":", 1)[1].split())
-                    break
-    present = [f for f in CPU_FLAGS if f in flags]
-    parts = [
-        f"processor: {platform.processor() or platform.machine()} ({model_name or 'unknown'})",
-        f"cores: {os.cpu_count()}, torch threads: {torch.get_num_threads()}",
-        f"cpu flags: {', '.join(present) or 'none of ' + ', '.join(CPU_FLAGS)}",
-        f"load average: {', '.join(f'{x:.1f}' for x in os.getloadavg())}",
-        f"torch {torch.__version__}",
-    ]
-    if device.type == "cuda":
-        parts.append(f"gpu: {torch.cuda.get_device_name(device)}")
-    return "\n".join(parts)
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-def time_ms(fn: Callable[[], object], repeats: int, warmup: int, device: torch.device) -> float:
-    """Median wall time of ``fn()`` in ms over ``repeats`` calls, after ``warmup`` calls."""
-    for _ in range(warmup):
-        fn()
-    _sync(device)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        _sync(device)
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
-
-
-def time_round_robin(
-    runs: dict[str, Callable[[], object]], repeats: int, warmup: int, device: torch.device
-) -> dict[str, float]:
-    """Median ms per call of each callable, timed in interleaved rounds after ``warmup`` rounds."""
-    samples: dict[str, list[float]] = {name: [] for name in runs}
-    for round_index in range(warmup + repeats):
-        for name, fn in runs.items():
-            _sync(device)
-            start = time.perf_counter()
-            fn()
-            _sync(device)
-            if round_index >= warmup:
-                samples[name].append((time.perf_counter() - start) * 1e3)
-    return {name: statistics.median(values) for name, values in samples.items() if values}
-
-
-def count_gflops(net: nn.Module, image: Tensor) -> float:
-    """Floating-point operations of one forward (FlopCounterMode counts a multiply-add as 2)."""
-    counter = FlopCounterMode(display=False)
-    with torch.no_grad(), counter:
-        net(image)
-    return counter.get_total_flops() / 1e9 / image.shape[0]
 
 
 def make_variant(name: str, net: DepthNet, image: Tensor) -> Callable[[], Tensor]:
