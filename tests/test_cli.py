@@ -1,0 +1,117 @@
+"""Tiny end-to-end runs through the CLI: synth → train → evaluate → predict → export, and
+bad input answered with one sentence (exit status 2, no traceback)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from depthstream.cli import main
+
+
+def run_cli(*args, expect=0):
+    """Run ``depthstream`` in a subprocess (as a user would) and return (stdout, stderr)."""
+    proc = subprocess.run([sys.executable, "-m", "depthstream.cli", *map(str, args)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == expect, proc.stderr[-3000:]
+    return proc.stdout, proc.stderr
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A synthetic KITTI tree and a model trained on it for a few steps (shared by the tests)."""
+    root = tmp_path_factory.mktemp("e2e")
+    data = root / "kitti"
+    out, _ = run_cli("synth", "--scene", "driving", "--out", data, "--sequences", 3, "--frames", 5, "--height", 64, "--width", 192, "--seed", 1)
+    assert str(data) in out
+    run = root / "run"
+    out, _ = run_cli(
+        "train", "--config", "configs/quickstart.yaml", f"data.root={data}", f"train.out_dir={run}",
+        "data.height=64", "data.width=192", "train.epochs=2", "train.batch_size=2", "train.progress=false",
+    )
+    assert str(run) in out
+    return data, run
+
+
+def test_train_writes_a_run_directory(trained):
+    data, run = trained
+    for name in ("config.yaml", "last.pt", "best.pt", "metrics.json"):
+        assert (run / name).is_file(), name
+    history = json.loads((run / "metrics.json").read_text())
+    assert [h["epoch"] for h in history] == [1, 2]
+    assert all(np.isfinite(h["train_loss"]) for h in history)
+    assert "val_abs_rel" in history[-1]
+    assert any((run / "tb").iterdir())
+
+
+def test_evaluate_prints_and_writes_the_eigen_metrics(trained, tmp_path):
+    data, run = trained
+    out, _ = run_cli("evaluate", run / "best.pt", "--data", data, "--out", tmp_path)
+    assert "abs_rel" in out and "rmse_log" in out
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    mean = metrics["all"]
+    assert 0 <= mean["abs_rel"] and 0 <= mean["a1"] <= 1
+    assert (tmp_path / "metrics.md").read_text().startswith("| sequence | abs_rel")
+
+
+def test_predict_writes_what_it_says(trained, tmp_path):
+    data, run = trained
+    frame = next((data / "2011_09_26").glob("*_sync/image_02/data/0000000001.png"))
+    out, _ = run_cli("predict", run / "best.pt", frame, "--out", tmp_path / "one", "--raw", "png16")
+    colour = tmp_path / "one" / "0000000001_depth.png"
+    raw = tmp_path / "one" / "0000000001_depth16.png"
+    assert colour.is_file() and raw.is_file()
+    assert Image.open(colour).size == Image.open(frame).size
+    depth16 = np.asarray(Image.open(raw))
+    assert depth16.dtype == np.uint16 and depth16.max() > 0
+    # folder → one PNG + one .npy per image, in metres within the model's range
+    folder = frame.parent
+    run_cli("predict", run / "best.pt", folder, "--out", tmp_path / "folder")
+    npys = sorted((tmp_path / "folder").glob("*.npy"))
+    assert len(npys) == len(list(folder.glob("*.png")))
+    depth = np.load(npys[0])
+    assert depth.shape == (64, 192) and 0.1 <= depth.min() and depth.max() <= 100.0
+
+
+def test_predict_video(trained, tmp_path):
+    import imageio.v3 as iio
+
+    data, run = trained
+    frames = [np.asarray(Image.open(p)) for p in sorted((data / "2011_09_26").glob("*0001_sync/image_02/data/*.png"))]
+    video = tmp_path / "clip.mp4"
+    iio.imwrite(video, np.stack(frames), fps=5, codec="libx264", plugin="FFMPEG")
+    out, _ = run_cli("predict", run / "best.pt", video, "--out", tmp_path / "v")
+    written = tmp_path / "v" / "clip_depth.mp4"
+    assert written.is_file()
+    assert len(list((tmp_path / "v").glob("*.npy"))) == len(frames)
+
+
+def test_resume_continues_a_finished_run_without_change(trained, tmp_path):
+    import torch
+
+    data, run = trained
+    before = torch.load(run / "last.pt", weights_only=True)["model"]
+    run_cli("train", "--config", "configs/quickstart.yaml", f"data.root={data}", f"train.out_dir={run}",
+            "data.height=64", "data.width=192", "train.epochs=2", "train.batch_size=2", "train.progress=false", "--resume")
+    after = torch.load(run / "last.pt", weights_only=True)["model"]
+    assert all(torch.equal(before[k], after[k]) for k in before)
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["train", "--config", "missing.yaml"], "config file 'missing.yaml' does not exist"),
+        (["train", "optim.lrr=1"], "unknown config key 'optim.lrr'"),
+        (["train", "data.root=/nonexistent/kitti"], "/nonexistent/kitti"),
+        (["predict", "nope.pt", "x.png"], "nope.pt"),
+        (["evaluate", "nope.pt", "--data", "."], "nope.pt"),
+        (["synth", "--out", "/tmp/x", "--frames", "0"], "--frames"),
+    ],
+)
+def test_bad_input_is_one_sentence(argv, words, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
