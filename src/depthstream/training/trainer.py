@@ -314,6 +314,8 @@ def fit(
             seeded.epoch = state.epoch
             if hasattr(train_set, "set_epoch"):
                 train_set.set_epoch(state.epoch)  # augmentation draws depend on (seed, epoch, index)
+            if objective_module is not None and hasattr(objective_module, "set_epoch"):
+                objective_module.set_epoch(state.epoch)  # objectives with their own optimisers follow the schedule
             order = epoch_order(len(seeded), cfg.train.seed, state.epoch)
             per_rank = order[ctx.rank :: ctx.world_size]
             start = state.step_in_epoch * cfg.train.batch_size

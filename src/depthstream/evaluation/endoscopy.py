@@ -1,0 +1,244 @@
+"""The endoscopic paper's evaluations: SCARED depth (Tables 3, 5), NCC (Tables 2, 6), pose (Tables 4, 7).
+
+Like :mod:`depthstream.evaluation.runner`, these know nothing about networks; they take
+plain functions on ``(H0, W0, 3)`` uint8 frames at the dataset's native resolution:
+
+* ``predict(image) -> (H0, W0)`` depth (e.g. :meth:`depthstream.inference.predictor.DepthPredictor.predict`);
+* ``pose_fn(prev_image, image) -> (4, 4)`` ``T_prev_cur``, the current camera's pose in the
+  previous camera's frame (e.g. :meth:`depthstream.inference.pose.PosePredictor.relative_pose`).
+
+Protocols:
+
+* depth — :func:`evaluate_depth_scared`: per-frame median scaling (eq. 14), ground truth
+  and predictions capped at 150 mm ("an upper limit of 150 mms"), 1e-3 mm floor, no crop,
+  through :func:`~depthstream.evaluation.runner.evaluate_offline` (the one metrics loop);
+* NCC — :func:`evaluate_ncc`: the target ``t`` against ``t̂``, the adjacent frame ``s``
+  warped into the target view with the predicted depth and pose (eq. 13); the predicted
+  depth and pose share the network's scale, so no scaling is needed. The paper calls it
+  "normalized *local* cross-correlation" after the registration papers [41, 42], so the
+  default is the local squared NCC over 9×9 windows (VoxelMorph's window);
+  ``window=None`` gives the global Pearson coefficient (:func:`depthstream.evaluation.ncc.ncc`);
+* pose — :func:`evaluate_pose`: AF-SfMLearner's protocol of
+  :mod:`depthstream.evaluation.trajectory` (5-frame snippets, scale-aligned ATE, rotation
+  error, mean and std), trajectories written as TUM files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from depthstream.config import EvalConfig
+from depthstream.data.formats.base import SequenceLayout, SplitEntry
+from depthstream.evaluation.ncc import ncc
+from depthstream.evaluation.runner import EvaluationReport, evaluate_offline
+from depthstream.evaluation.trajectory import (
+    accumulate_poses,
+    relative_poses,
+    rotation_error,
+    snippet_ate,
+    write_tum,
+)
+from depthstream.geometry import invert_transform, warp_by_depth_pose
+
+DepthFn = Callable[[np.ndarray], np.ndarray]
+PoseFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+#: the paper's SCARED depth protocol: median scaling, 150 mm cap, no crop
+SCARED_MIN_DEPTH = 1e-3
+SCARED_MAX_DEPTH = 150.0
+#: local NCC window (VoxelMorph's default, refs. [41, 42] of the paper)
+NCC_WINDOW = 9
+
+
+def scared_eval_config(batch_size: int = 4) -> EvalConfig:
+    """``EvalConfig(min_depth=1e-3, max_depth=150, crop="none", median_scaling=True)`` (eq. 14)."""
+    return EvalConfig(
+        min_depth=SCARED_MIN_DEPTH, max_depth=SCARED_MAX_DEPTH, crop="none",
+        median_scaling=True, batch_size=batch_size,
+    )
+
+
+def evaluate_depth_scared(
+    predict: DepthFn, layout: SequenceLayout, entries: list[SplitEntry], progress: bool = False
+) -> EvaluationReport:
+    """Eigen depth metrics on SCARED the paper's way (Tables 3 and 5).
+
+    For each entry the prediction (at the GT resolution) is scaled by
+    ``median(D_gt) / median(D_pred)`` over the valid pixels (eq. 14), ground truth outside
+    ``(1e-3, 150)`` mm is ignored and the scaled prediction is clipped to ``[1e-3, 150]``;
+    no crop. Metrics are averaged over frames (and per sequence in the report).
+
+    Args:
+        predict: ``(H0, W0, 3)`` uint8 → ``(H0, W0)`` depth (any scale).
+        layout: a layout with ground-truth depth (e.g. :class:`~depthstream.data.formats.scared.ScaredLayout`).
+        entries: the frames to score (e.g. ``layout.split("test")``).
+
+    Returns:
+        :class:`~depthstream.evaluation.runner.EvaluationReport` (``report.accumulator.mean()``
+        holds ``abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3`` and the scale ratio).
+    """
+    return evaluate_offline(predict, layout, entries, scared_eval_config(), progress=progress)
+
+
+def _image_tensor(image: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].double() / 255.0
+
+
+def synthesise_target(
+    target: np.ndarray, source: np.ndarray, depth: np.ndarray, T_source_target: np.ndarray, K: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``t̂``: ``source`` warped into the target view with target ``depth`` and ``T_source_target``.
+
+    Args:
+        target: ``(H, W, 3)`` uint8 (only its size is used).
+        source: ``(H, W, 3)`` uint8.
+        depth: ``(H, W)`` predicted target depth.
+        T_source_target: ``(4, 4)`` target-camera points into the source camera.
+        K: ``(3, 3)`` intrinsics at ``(H, W)``.
+
+    Returns:
+        ``(warped, valid)``: ``(1, 3, H, W)`` float64 in [0, 1] and the ``(1, 1, H, W)`` mask
+        of pixels that land inside the source in front of its camera
+        (:func:`depthstream.geometry.warp_by_depth_pose`).
+    """
+    h, w = target.shape[:2]
+    if depth.shape != (h, w) or source.shape[:2] != (h, w):
+        raise ValueError(
+            f"synthesise_target: target {target.shape[:2]}, source {source.shape[:2]} and depth "
+            f"{depth.shape} must have the same size."
+        )
+    D = torch.from_numpy(np.asarray(depth, dtype=np.float64))[None, None]
+    T = torch.as_tensor(np.asarray(T_source_target, dtype=np.float64))[None]
+    Kt = torch.as_tensor(np.asarray(K, dtype=np.float64))[None]
+    return warp_by_depth_pose(_image_tensor(source), D, T, Kt)
+
+
+def evaluate_ncc(
+    predict: DepthFn,
+    pose_fn: PoseFn,
+    layout: SequenceLayout,
+    entries: list[SplitEntry],
+    offset: int = -1,
+    window: int | None = NCC_WINDOW,
+    progress: bool = False,
+) -> dict[str, float]:
+    """Mean NCC per sequence between each target frame and its synthesised frame (Tables 2, 6).
+
+    For every entry ``t`` the source is frame ``t + offset``; ``t̂`` is the source warped by
+    the predicted depth of ``t`` and the predicted pose (:func:`synthesise_target`): for
+    ``offset < 0`` ``T_source_target = pose_fn(source, target)``, for ``offset > 0`` its
+    inverse ``pose_fn(target, source)⁻¹``. The NCC (:func:`depthstream.evaluation.ncc.ncc`,
+    local ``window`` or global for ``None``) is taken over the pixels that land inside the
+    source; entries whose source frame falls outside the sequence are skipped.
+
+    Returns:
+        ``{sequence: mean NCC}`` in the order the sequences first appear in ``entries``.
+
+    Raises:
+        ValueError: ``offset`` is 0, or no entry has a source frame.
+    """
+    if offset == 0:
+        raise ValueError("evaluate_ncc: offset must name another frame (e.g. -1, the previous one).")
+    scores: dict[str, list[float]] = {}
+    iterator = entries
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(entries, desc="ncc", unit="img", leave=False)
+    for entry in iterator:
+        s = entry.frame + offset
+        if not 0 <= s < layout.num_frames(entry.sequence):
+            continue
+        target = layout.image(entry.sequence, entry.frame, entry.side)
+        source = layout.image(entry.sequence, s, entry.side)
+        if offset < 0:
+            T = np.asarray(pose_fn(source, target), dtype=np.float64)
+        else:
+            T_ts = torch.as_tensor(np.asarray(pose_fn(target, source), dtype=np.float64))[None]
+            T = invert_transform(T_ts)[0].numpy()
+        depth = np.asarray(predict(target), dtype=np.float64)
+        K = layout.intrinsics(entry.sequence, entry.side)
+        warped, valid = synthesise_target(target, source, depth, T, K)
+        value = ncc(_image_tensor(target), warped, valid, window=window)
+        scores.setdefault(entry.sequence, []).append(float(value[0]))
+    if not scores:
+        raise ValueError(f"evaluate_ncc: no entry has a frame at offset {offset} inside its sequence.")
+    return {seq: float(np.mean(v)) for seq, v in scores.items()}
+
+
+@dataclass
+class PoseReport:
+    """Trajectory metrics of one sequence (Tables 4 and 7) and the TUM files written."""
+
+    sequence: str
+    ate_mean: float
+    ate_std: float
+    re_mean: float
+    re_std: float
+    num_frames: int
+    paths: dict[str, Path] = field(default_factory=dict)
+
+
+def evaluate_pose(
+    pose_fn: PoseFn,
+    layout: SequenceLayout,
+    sequence: str,
+    out_dir: str | Path | None = None,
+    snippet: int = 5,
+    progress: bool = False,
+) -> PoseReport:
+    """AF-SfMLearner's pose evaluation of one sequence (Tables 4, 7).
+
+    ``rel[i] = pose_fn(frame_i, frame_i+1) = T_i_(i+1)`` for every consecutive pair; over
+    5-frame snippets (:func:`~depthstream.evaluation.trajectory.snippet_ate`,
+    :func:`~depthstream.evaluation.trajectory.rotation_error`) the ATE after aligning the
+    first position and fitting one scale, and the rotation error (radians), each as mean and
+    population std over the snippets. Errors are in the layout's unit (mm for SCARED).
+
+    With ``out_dir``, writes ``<sequence>_pred.tum`` (the chained predictions, network
+    scale) and ``<sequence>_gt.tum`` (ground truth), both relative to the sequence's first
+    camera (``/`` in the sequence name becomes ``_``); align them with a similarity
+    transform (e.g. ``evo_ape --align --correct_scale``) to compare whole trajectories.
+
+    Raises:
+        ValueError: the layout has no ground-truth poses, or the sequence has fewer than 3 frames.
+    """
+    n = layout.num_frames(sequence)
+    if n < 3:
+        raise ValueError(f"evaluate_pose: sequence '{sequence}' has {n} frames; at least 3 are needed.")
+    gt = []
+    for f in range(n):
+        pose = layout.pose(sequence, f)
+        if pose is None:
+            raise ValueError(
+                f"the dataset at '{layout.root}' has no ground-truth pose for frame {f} of '{sequence}'."
+            )
+        gt.append(np.asarray(pose, dtype=np.float64))
+    frames = range(n - 1)
+    if progress:
+        from tqdm.auto import tqdm
+
+        frames = tqdm(frames, desc=f"pose {sequence}", unit="pair", leave=False)
+    previous = layout.image(sequence, 0)
+    rel = []
+    for f in frames:
+        current = layout.image(sequence, f + 1)
+        rel.append(np.asarray(pose_fn(previous, current), dtype=np.float64))
+        previous = current
+    gt_poses = torch.from_numpy(np.stack(gt))
+    pred_rel = torch.from_numpy(np.stack(rel))
+    ate_mean, ate_std = snippet_ate(gt_poses, pred_rel, snippet)
+    re_mean, re_std = rotation_error(gt_poses, pred_rel, snippet)
+    report = PoseReport(sequence, ate_mean, ate_std, re_mean, re_std, n)
+    if out_dir is not None:
+        out = Path(out_dir)
+        stem = sequence.replace("/", "_")
+        stamps = np.arange(n, dtype=np.float64)
+        report.paths["pred"] = write_tum(out / f"{stem}_pred.tum", stamps, accumulate_poses(pred_rel))
+        report.paths["gt"] = write_tum(out / f"{stem}_gt.tum", stamps, accumulate_poses(relative_poses(gt_poses)))
+    return report

@@ -1,0 +1,429 @@
+"""Self-supervised monocular objectives: monodepth2's and the endoscopic paper's two-stage one.
+
+Both are ``nn.Module`` objectives (``objective(model, batch) -> (losses, outputs)``) that
+own the networks besides the depth net; :func:`depthstream.training.trainer.fit` trains
+their parameters with the depth net and saves them under ``checkpoint["objective"]``.
+
+* :class:`MonocularObjective` — Godard et al. 2019: a :class:`~depthstream.models.pose.PoseNet`
+  per context frame and :func:`~depthstream.losses.monocular.monodepth2_loss`.
+* :class:`EndoscopicObjective` — Zhang et al. 2023 after AF-SfMLearner (Shao et al. 2022):
+  motion (``PoseNet``), appearance (:class:`~depthstream.models.appearance.AppearanceNet`) and
+  correspondence (:class:`~depthstream.models.flow.CorrespondenceNet`) modules and the
+  paper's two-stage step (section "Training parameter"): stage 1 trains the
+  correspondence module alone (:func:`~depthstream.losses.monocular.correspondence_loss`,
+  with its own Adam optimiser), stage 2 the depth, motion and appearance modules
+  (:func:`~depthstream.losses.monocular.endoscopic_loss`, eqs. 7–12).
+
+Images: the networks see the (colour-jittered) ``image`` / ``context``; the losses compare
+the un-jittered ``image_raw`` / ``context_raw`` when the batch has them (monodepth2 and
+AF-SfMLearner: ``color_aug`` in, ``color`` in the loss).
+
+Pose-pair conventions (:func:`pose_source_target`), one per cited source:
+
+* ``"time"`` (monodepth2): the pose net always sees the earlier frame first and predicts
+  ``T_later_earlier``; for a context frame before the target it sees ``(context, target)``
+  and the result is inverted, after the target ``(target, context)``, as is.
+* ``"pairs"`` (AF-SfMLearner): the net sees ``(context, target)`` for every context frame
+  and its transform is ``T_source_target`` directly.
+
+Output scale of the pose decoder: monodepth2's 0.01 for ``monocular``, AF-SfMLearner's
+0.001 for ``endoscopic`` (:data:`POSE_OUTPUT_SCALE`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from torch import Tensor, nn
+
+from depthstream.config import ConfigError, ExperimentConfig
+from depthstream.data import sample as keys
+from depthstream.geometry import warp_by_depth_pose
+from depthstream.losses.monocular import correspondence_loss, endoscopic_loss, monodepth2_loss
+from depthstream.models.appearance import AppearanceNet, calibrate_brightness
+from depthstream.models.flow import CorrespondenceNet, occlusion_mask, register, upsample_flow
+from depthstream.models.pose import PoseNet
+from depthstream.training.trainer import NonFiniteLossError, build_optimizer, lr_factor
+
+#: pose-pair convention of each objective (see the module docstring)
+POSE_ORDER: dict[str, str] = {"monocular": "time", "endoscopic": "pairs"}
+#: factor on the pose decoder's raw outputs: monodepth2 0.01, AF-SfMLearner 0.001
+POSE_OUTPUT_SCALE: dict[str, float] = {"monocular": 0.01, "endoscopic": 0.001}
+#: flow levels of the correspondence module (AF-SfMLearner trains every decoder level of its
+#: position net); fixed, so the Table 5 ablations (depth levels) leave it unchanged
+CORRESPONDENCE_SCALES = 5
+
+
+def pair_encoder_args(name: str) -> dict[str, Any] | None:
+    """Encoder arguments of the motion / appearance / correspondence modules.
+
+    The paper's motion encoder is the DepthNet encoder *without* the attention module
+    ("it's important to note that there is no attention module at this stage"), so
+    ``endo_resnet18`` is built with ``attention=False``; other encoders get no extra arguments.
+    """
+    return {"attention": False} if name == "endo_resnet18" else None
+
+
+def _pair_module(cls: type, cfg: ExperimentConfig, pretrained: str | None, **kwargs: Any) -> nn.Module:
+    name = cfg.objective.pose_encoder
+    weights = cfg.objective.pose_pretrained if pretrained is None else pretrained
+    try:
+        return cls(name, weights, encoder_args=pair_encoder_args(name), **kwargs)
+    except KeyError as err:
+        raise ConfigError(f"config field 'objective.pose_encoder': {err.args[0]}") from None
+    except TypeError as err:
+        raise ConfigError(
+            f"config field 'objective.pose_encoder' is {name!r}, which cannot encode a frame pair ({err})."
+        ) from None
+
+
+def build_pose_net(cfg: ExperimentConfig, pretrained: str | None = None) -> PoseNet:
+    """The motion module of ``cfg``: :class:`PoseNet` on ``objective.pose_encoder``.
+
+    Args:
+        cfg: the experiment (``objective.name`` picks :data:`POSE_OUTPUT_SCALE`).
+        pretrained: override of ``objective.pose_pretrained`` (``"none"`` when rebuilding
+            from a checkpoint, which holds every weight).
+
+    Raises:
+        ConfigError: the encoder is unknown or cannot take two frames.
+    """
+    scale = POSE_OUTPUT_SCALE.get(cfg.objective.name, POSE_OUTPUT_SCALE["monocular"])
+    return _pair_module(PoseNet, cfg, pretrained, output_scale=scale)
+
+
+def pose_source_target(pose_net: nn.Module, source: Tensor, target: Tensor, offset: int, order: str) -> Tensor:
+    """``T_source_target`` ``(B, 4, 4)`` (target-camera points into the source camera) from a pose net.
+
+    Args:
+        pose_net: a :class:`~depthstream.models.pose.PoseNet`.
+        source: ``(B, 3, H, W)`` the context frame at ``offset`` from the target.
+        target: ``(B, 3, H, W)``.
+        offset: frame offset of ``source`` (its sign orders the pair for ``"time"``).
+        order: ``"time"`` (monodepth2: earlier frame first, inverted for ``offset < 0``) or
+            ``"pairs"`` (AF-SfMLearner: always ``(source, target)``).
+    """
+    if order == "pairs":
+        return pose_net.transform(source, target)
+    if order != "time":
+        raise ValueError(f"pose order must be 'time' or 'pairs', got {order!r}.")
+    if offset < 0:
+        return pose_net.transform(source, target, invert=True)
+    return pose_net.transform(target, source)
+
+
+def _context_offsets(cfg: ExperimentConfig) -> list[int]:
+    offsets = [int(o) for o in cfg.data.frame_offsets if o != 0]
+    if not offsets or 0 not in cfg.data.frame_offsets:
+        raise ConfigError(
+            "config field 'data.frame_offsets' must hold the target 0 and at least one context "
+            f"frame for monocular training (e.g. [0, -1, 1]), got {cfg.data.frame_offsets}."
+        )
+    return offsets
+
+
+def _frames(batch: dict[str, Any], num_context: int) -> tuple[Tensor, Tensor, list[Tensor], list[Tensor]]:
+    """``(image, target, sources_in, sources)``: network inputs (jittered) and loss images (raw)."""
+    image = batch[keys.IMAGE]
+    if image.dim() != 4:
+        raise ValueError(
+            f"monocular objectives take single-frame batches (B, 3, H, W), got {tuple(image.shape)}; "
+            "set data.sequence_length to 1."
+        )
+    if keys.CONTEXT not in batch:
+        raise ValueError("the batch has no 'context' frames; set data.frame_offsets, e.g. [0, -1, 1].")
+    context = batch[keys.CONTEXT]
+    if context.shape[1] != num_context:
+        raise ValueError(
+            f"the batch has {context.shape[1]} context frames but data.frame_offsets names {num_context}."
+        )
+    target = batch.get(keys.IMAGE_RAW, image)
+    context_raw = batch.get(keys.CONTEXT_RAW, context)
+    return image, target, list(context.unbind(1)), list(context_raw.unbind(1))
+
+
+def _synthesised(source: Tensor, depth: Tensor, T: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
+    with torch.no_grad():
+        warped, valid = warp_by_depth_pose(source, depth.detach(), T.detach(), K)
+    return warped, valid
+
+
+class MonocularObjective(nn.Module):
+    """monodepth2's monocular objective (Godard et al. 2019) with its own :class:`PoseNet`.
+
+    For each context frame at offset ``o`` (``data.frame_offsets`` without 0) the pose is
+    :func:`pose_source_target` with the ``"time"`` order; the loss is
+    :func:`~depthstream.losses.monocular.monodepth2_loss` (minimum reprojection, auto-masking
+    per ``objective.automasking``, smoothness ``objective.smoothness_weight``, SSIM weight
+    ``objective.ssim_weight``, depth bounds ``model.min_depth``/``max_depth``).
+
+    Outputs: ``"depth"`` ``(B, 1, H, W)`` finest depth, ``"image"``, ``"gt"`` (``batch["depth"]``
+    or None), ``"warped"`` / ``"warped_valid"`` (the target synthesised from the first context
+    frame and its validity mask, detached), ``"poses"`` (``T_source_target`` per context frame).
+    """
+
+    pose_order = "time"
+
+    def __init__(self, cfg: ExperimentConfig):
+        super().__init__()
+        self.offsets = _context_offsets(cfg)
+        self.pose_net = build_pose_net(cfg)
+        self.min_depth = float(cfg.model.min_depth)
+        self.max_depth = float(cfg.model.max_depth)
+        self.smoothness_weight = float(cfg.objective.smoothness_weight)
+        self.alpha = float(cfg.objective.ssim_weight)
+        self.automasking = bool(cfg.objective.automasking)
+
+    def forward(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
+        """Losses and outputs of one batch (see the class docstring)."""
+        image, target, sources_in, sources = _frames(batch, len(self.offsets))
+        K = batch[keys.INTRINSICS]
+        out = model(image)
+        poses = [
+            pose_source_target(self.pose_net, src, image, o, self.pose_order)
+            for src, o in zip(sources_in, self.offsets, strict=True)
+        ]
+        losses = monodepth2_loss(
+            target, sources, out["disp"], poses, K,
+            min_depth=self.min_depth, max_depth=self.max_depth,
+            smoothness_weight=self.smoothness_weight, alpha=self.alpha, automasking=self.automasking,
+        )
+        warped, valid = _synthesised(sources[0], out["depth"], poses[0], K)
+        outputs = {
+            "depth": out["depth"], "image": image, "gt": batch.get(keys.DEPTH),
+            "warped": warped, "warped_valid": valid, "poses": [p.detach() for p in poses],
+        }
+        return losses, outputs
+
+
+class EndoscopicObjective(nn.Module):
+    """The endoscopic paper's two-stage objective (Zhang et al. 2023; AF-SfMLearner's trainer).
+
+    Modules: ``pose_net`` (motion, :func:`build_pose_net`), ``appearance_net`` (if
+    ``objective.appearance``; ``model.num_scales`` levels, one per depth level as eq. 12
+    needs) and ``correspondence_net`` (if ``objective.correspondence``;
+    :data:`CORRESPONDENCE_SCALES` levels). All three pair encoders are
+    ``objective.pose_encoder`` with ``objective.pose_pretrained`` (AF-SfMLearner builds the
+    same ResNet encoder for each; the paper: "a structure similar to the depth network").
+
+    **Stage 1** (:meth:`correspondence_step`, run inside ``forward`` whenever the module is
+    in training mode): the correspondence net is trained alone with
+    :func:`~depthstream.losses.monocular.correspondence_loss` and its own Adam optimiser
+    (``optim.lr``, ``betas``, ``eps``, ``weight_decay``, the lr following the trainer's
+    schedule via :meth:`set_epoch`, gradients clipped at ``optim.grad_clip``). As in
+    AF-SfMLearner's ``set_train_0`` the other modules are in eval mode here, and the
+    calibrated target it registers onto comes from the appearance net without gradient
+    (the finest level's ``clip(I_t + A_δ M, 0, 1)``; AF-SfMLearner pairs each flow level with
+    its own level, :func:`correspondence_loss` takes one target per source). Stage 1 runs in
+    float32 (autocast off): it has no gradient scaler.
+
+    **How its parameters stay out of the trainer's optimiser** (the choice asked for): they
+    have ``requires_grad=False`` at all times except inside stage 1, and
+    :func:`~depthstream.training.trainer.build_optimizer` keeps only parameters that require
+    grad. They remain ordinary submodule parameters, so ``state_dict`` (and so every
+    checkpoint) holds the correspondence weights under ``"correspondence_net."``, and the
+    flow optimiser's state rides along as the module's extra state
+    (:meth:`get_extra_state` / :meth:`set_extra_state`): a resumed run continues exactly.
+    Under DDP the flow gradients are averaged over processes by hand before the step.
+
+    **Stage 2** (:meth:`depth_losses`): with the updated correspondence net in eval mode and
+    without gradient (AF-SfMLearner's ``set_train``), each source is registered onto the
+    target by the finest flow and the occlusion mask comes from the reverse flow
+    (:func:`~depthstream.models.flow.occlusion_mask`); registered images and masks are
+    detached. The appearance net sees ``(registered, target)``; poses use the ``"pairs"``
+    order; the loss is :func:`~depthstream.losses.monocular.endoscopic_loss` with
+    ``objective.lambdas``, ``objective.level_weights`` (empty: ``1/n``), ``ssim_weight`` and
+    the model's depth bounds. Without the correspondence module the source stands in for its
+    registration (zero flow) and there is no mask; without the appearance module the target
+    is not calibrated.
+
+    Outputs: ``"depth"`` ``(B, 1, H, W)`` finest depth, ``"image"``, ``"gt"`` (``batch["depth"]`` or
+    None), ``"warped"`` / ``"warped_valid"`` (the target synthesised from the first context
+    frame, for NCC; detached), ``"poses"`` and, with the correspondence module,
+    ``"registered"`` / ``"masks"`` per source.
+    """
+
+    pose_order = "pairs"
+
+    def __init__(self, cfg: ExperimentConfig):
+        super().__init__()
+        self.offsets = _context_offsets(cfg)
+        obj = cfg.objective
+        self.num_scales = int(cfg.model.num_scales)
+        if obj.level_weights and len(obj.level_weights) != self.num_scales:
+            raise ConfigError(
+                f"config field 'objective.level_weights' has {len(obj.level_weights)} entries, but "
+                f"model.num_scales is {self.num_scales} (one k_i per decoder level, eq. 12)."
+            )
+        if len(obj.lambdas) != 3:
+            raise ConfigError(
+                f"config field 'objective.lambdas' must hold (λ1, λ2, λ3) of eq. 7, got {obj.lambdas}."
+            )
+        self.level_weights = [float(k) for k in obj.level_weights] or None
+        self.lambdas = tuple(float(x) for x in obj.lambdas)
+        self.alpha = float(obj.ssim_weight)
+        self.position_smoothness = float(obj.position_smoothness)
+        self.min_depth = float(cfg.model.min_depth)
+        self.max_depth = float(cfg.model.max_depth)
+        self.optim_cfg = cfg.optim
+        self.pose_net = build_pose_net(cfg)
+        self.appearance_net = (
+            _pair_module(AppearanceNet, cfg, None, num_scales=self.num_scales) if obj.appearance else None
+        )
+        self.correspondence_net: CorrespondenceNet | None = None
+        self.flow_optimizer: torch.optim.Optimizer | None = None
+        if obj.correspondence:
+            self.correspondence_net = _pair_module(
+                CorrespondenceNet, cfg, None, num_scales=CORRESPONDENCE_SCALES
+            )
+            self.flow_optimizer = build_optimizer(self.correspondence_net.parameters(), cfg.optim)
+            self.correspondence_net.requires_grad_(False)
+            self.correspondence_net.eval()
+
+    # ------------------------------------------------------------------ modes and state
+
+    def train(self, mode: bool = True) -> EndoscopicObjective:
+        """Set the training mode; the correspondence net stays in eval mode outside stage 1."""
+        super().train(mode)
+        if self.correspondence_net is not None:
+            self.correspondence_net.eval()
+        return self
+
+    def set_epoch(self, epoch: int) -> None:
+        """Set the flow optimiser's lr to ``optim.lr · lr_factor(epoch)``, the trainer's schedule
+        (the paper: both stages start at 1e-4 and drop ×0.1 after 10 epochs)."""
+        if self.flow_optimizer is None:
+            return
+        lr = self.optim_cfg.lr * lr_factor(int(epoch), self.optim_cfg)
+        for group in self.flow_optimizer.param_groups:
+            group["lr"] = lr
+
+    def get_extra_state(self) -> dict[str, Any]:
+        """The flow optimiser's ``state_dict`` (stored in the module's ``state_dict``)."""
+        if self.flow_optimizer is None:
+            return {}
+        return {"flow_optimizer": self.flow_optimizer.state_dict()}
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        """Restore the flow optimiser saved by :meth:`get_extra_state`."""
+        if self.flow_optimizer is not None and state and "flow_optimizer" in state:
+            self.flow_optimizer.load_state_dict(state["flow_optimizer"])
+
+    # ------------------------------------------------------------------ the two stages
+
+    def _register(
+        self, sources_in: list[Tensor], image: Tensor, sources: list[Tensor], with_grad: bool
+    ) -> tuple[list[list[Tensor]], list[Tensor], list[Tensor]]:
+        """Flows (per source, every level), registered sources and occlusion masks."""
+        net = self.correspondence_net
+        flows, registered, masks = [], [], []
+        size = tuple(image.shape[-2:])
+        for src_in, src in zip(sources_in, sources, strict=True):
+            with torch.set_grad_enabled(with_grad):
+                levels = net(src_in, image)
+            with torch.no_grad():
+                reverse = net(image, src_in)[0]
+                masks.append(occlusion_mask(upsample_flow(reverse, size)))
+                registered.append(register(src, levels[0])[0])
+            flows.append(levels)
+        return flows, registered, masks
+
+    def _calibrated(self, target: Tensor, registered: list[Tensor], masks: list[Tensor | None]) -> list[Tensor]:
+        if self.appearance_net is None:
+            return [target] * len(registered)
+        with torch.no_grad():
+            return [
+                calibrate_brightness(target, self.appearance_net(reg, target)[0], mask)
+                for reg, mask in zip(registered, masks, strict=True)
+            ]
+
+    def correspondence_step(self, batch: dict[str, Any]) -> dict[str, Tensor]:
+        """Stage 1: one optimiser step of the correspondence net alone; returns its losses.
+
+        Raises:
+            NonFiniteLossError: before the step, if the stage-1 loss is not finite.
+        """
+        if self.correspondence_net is None or self.flow_optimizer is None:
+            return {}
+        image, target, sources_in, sources = _frames(batch, len(self.offsets))
+        net = self.correspondence_net
+        appearance_mode = self.appearance_net.training if self.appearance_net is not None else False
+        net.requires_grad_(True)
+        net.train()
+        if self.appearance_net is not None:
+            self.appearance_net.eval()
+        try:
+            with torch.autocast(device_type=image.device.type, enabled=False):
+                flows, registered, masks = self._register(sources_in, image, sources, with_grad=True)
+                calibrated = self._calibrated(target, registered, masks)
+                losses = correspondence_loss(
+                    target, sources, flows, calibrated, masks,
+                    smoothness_weight=self.position_smoothness, alpha=self.alpha,
+                )
+            loss = losses["loss"]
+            if not torch.isfinite(loss.detach()):
+                raise NonFiniteLossError(f"the correspondence-stage loss became {loss.item()}")
+            self.flow_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            params = [p for p in net.parameters() if p.grad is not None]
+            if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
+                world = dist.get_world_size()
+                for p in params:
+                    dist.all_reduce(p.grad)
+                    p.grad.div_(world)
+            if self.optim_cfg.grad_clip > 0:
+                nn.utils.clip_grad_norm_(params, self.optim_cfg.grad_clip)
+            self.flow_optimizer.step()
+            self.flow_optimizer.zero_grad(set_to_none=True)
+        finally:
+            net.requires_grad_(False)
+            net.eval()
+            if self.appearance_net is not None:
+                self.appearance_net.train(appearance_mode)
+        return {f"correspondence/{k}": v.detach() for k, v in losses.items()}
+
+    def depth_losses(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
+        """Stage 2: ``endoscopic_loss`` for the depth, motion and appearance modules."""
+        image, target, sources_in, sources = _frames(batch, len(self.offsets))
+        K = batch[keys.INTRINSICS]
+        out = model(image)
+        disps = out["disp"]
+        if len(disps) != self.num_scales:
+            raise ValueError(
+                f"the depth net returns {len(disps)} levels but model.num_scales is {self.num_scales}."
+            )
+        masks: list[Tensor] | None = None
+        registered = [s.detach() for s in sources]
+        if self.correspondence_net is not None:
+            with torch.no_grad():
+                _, registered, masks = self._register(sources_in, image, sources, with_grad=False)
+        appearance = None
+        if self.appearance_net is not None:
+            appearance = [self.appearance_net(reg, target) for reg in registered]
+        poses = [
+            pose_source_target(self.pose_net, src, image, o, self.pose_order)
+            for src, o in zip(sources_in, self.offsets, strict=True)
+        ]
+        losses = endoscopic_loss(
+            target, sources, disps, poses, K,
+            appearance=appearance, registered=registered, masks=masks,
+            min_depth=self.min_depth, max_depth=self.max_depth, alpha=self.alpha,
+            lambdas=self.lambdas, level_weights=self.level_weights,
+        )
+        warped, valid = _synthesised(sources[0], out["depth"], poses[0], K)
+        outputs: dict[str, Any] = {
+            "depth": out["depth"], "image": image, "gt": batch.get(keys.DEPTH),
+            "warped": warped, "warped_valid": valid, "poses": [p.detach() for p in poses],
+        }
+        if masks is not None:
+            outputs["registered"], outputs["masks"] = registered, masks
+        return losses, outputs
+
+    def forward(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
+        """Stage 1 (training mode only), then stage 2; the returned ``"loss"`` is stage 2's."""
+        stage1 = self.correspondence_step(batch) if self.training else {}
+        losses, outputs = self.depth_losses(model, batch)
+        losses.update(stage1)
+        return losses, outputs
