@@ -81,11 +81,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test")
     p.add_argument("--split-dir", default=None, help="folder with <split>_files.txt (default: <data>/splits)")
     p.add_argument("--depth-source", default="proj_depth", choices=["proj_depth", "velodyne", "dense"])
-    p.add_argument("--crop", default="garg", choices=["garg", "eigen", "none"])
+    p.add_argument("--crop", default=None, choices=["garg", "eigen", "none"], help="default: garg (KITTI), none (SCARED)")
     p.add_argument("--min-depth", type=float, default=1e-3)
-    p.add_argument("--max-depth", type=float, default=80.0)
-    p.add_argument("--median-scaling", action="store_true")
+    p.add_argument("--max-depth", type=float, default=None, help="default: 80 (KITTI, metres), 150 (SCARED, mm)")
+    p.add_argument("--median-scaling", action="store_true", help="per-image median scaling (always on for SCARED, eq. 14)")
     p.add_argument("--online", action="store_true", help="run whole test sequences frame by frame (recurrent models)")
+    p.add_argument("--ncc", action="store_true", help="also NCC between target and synthesised frames (self-supervised models)")
+    p.add_argument("--pose", action="store_true", help="also ATE / rotation error of the pose net on each test sequence")
     p.add_argument("--out", default=None, help="where to write metrics.json / metrics.md (default: beside the checkpoint)")
     p.add_argument("--device", default="auto")
 
@@ -162,9 +164,13 @@ def _evaluate(args: argparse.Namespace) -> None:
 
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device)
     layout = open_layout(args.format, args.data, depth_source=args.depth_source, split_dir=args.split_dir)
+    scared = args.format == "scared"
     cfg = EvalConfig(
-        min_depth=args.min_depth, max_depth=args.max_depth, crop=args.crop,
-        median_scaling=args.median_scaling, split=args.split,
+        min_depth=args.min_depth,
+        max_depth=args.max_depth if args.max_depth is not None else (150.0 if scared else 80.0),
+        crop=args.crop or ("none" if scared else "garg"),
+        median_scaling=args.median_scaling or scared,
+        split=args.split,
     )
     entries = layout.split(args.split)
     if args.online or predictor.stateful:
@@ -182,6 +188,25 @@ def _evaluate(args: argparse.Namespace) -> None:
     write_report(report, out)
     print(report.markdown())
     print(f"metrics written to {report.json_path} and {report.markdown_path}")
+    if args.ncc or args.pose:
+        import json
+
+        from depthstream.evaluation.endoscopy import evaluate_ncc, evaluate_pose
+        from depthstream.inference.pose import PosePredictor
+
+        pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
+        extra: dict = {}
+        if args.ncc:
+            extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries)
+            print("NCC per sequence: " + ", ".join(f"{k}: {v:.4f}" for k, v in extra["ncc"].items()))
+        if args.pose:
+            extra["pose"] = {}
+            for sequence in sorted({e.sequence for e in entries}):
+                pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out)
+                extra["pose"][sequence] = {"ate_mean": pose.ate_mean, "ate_std": pose.ate_std, "re_mean": pose.re_mean}
+                print(f"{sequence}: ATE {pose.ate_mean:.4f} ± {pose.ate_std:.4f}, RE {pose.re_mean:.4f} rad")
+        (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))
+        print(f"NCC / pose metrics and TUM trajectories written to {out}")
 
 
 def _predict(args: argparse.Namespace) -> None:
