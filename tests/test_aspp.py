@@ -8,13 +8,6 @@ from depthstream.models.bottlenecks.aspp import ASPP, ASPPBottleneck
 from depthstream.models.registry import BOTTLENECKS, lookup
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: one intra-op thread is far faster than two on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def n_params(module: nn.Module) -> int:

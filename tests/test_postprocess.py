@@ -7,13 +7,6 @@ import torch
 from depthstream.inference.postprocess import edge_masks, post_process_disparity, predict_with_flip
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: one intra-op thread is far faster than two on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def monodepth_reference(disp: np.ndarray) -> np.ndarray:

@@ -20,13 +20,6 @@ CHANNELS = {64: [64, 64, 256, 512, 2048], 32: [64, 256, 512, 1024, 2048]}
 BUILDERS = {"resnet50_os": resnet50_os, "godard_resnet50": godard_resnet50}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: one intra-op thread is far faster than two on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def meta_encoder(name: str, **kwargs) -> nn.Module:

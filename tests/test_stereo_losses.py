@@ -18,13 +18,6 @@ H, W, D = 32, 96, 8  # image size and the true disparity in pixels (8, 4, 2, 1 p
 SIZES = [(H >> s, W >> s) for s in range(4)]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: one intra-op thread is far faster than two on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def stereo_pair(batch: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
