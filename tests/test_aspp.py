@@ -8,8 +8,6 @@ from depthstream.models.bottlenecks.aspp import ASPP, ASPPBottleneck
 from depthstream.models.registry import BOTTLENECKS, lookup
 
 
-
-
 def n_params(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 

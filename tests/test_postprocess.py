@@ -7,8 +7,6 @@ import torch
 from depthstream.inference.postprocess import edge_masks, post_process_disparity, predict_with_flip
 
 
-
-
 def monodepth_reference(disp: np.ndarray) -> np.ndarray:
     """monodepth_main.py's post_process_disparity on a ``(2, h, w)`` array, transcribed."""
     _, h, w = disp.shape

@@ -6,10 +6,9 @@ to :data:`OBJECTIVES` and nothing else.
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 from typing import Any
-
-import importlib
 
 from depthstream.config import ConfigError, ExperimentConfig, to_dict
 from depthstream.training.supervised import depth_panel, make_depth_validator

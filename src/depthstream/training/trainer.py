@@ -30,7 +30,13 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
 from depthstream.config import ExperimentConfig, OptimConfig, save_config, to_dict
-from depthstream.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, seed_everything, set_rng_state
+from depthstream.training.checkpoint import (
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    seed_everything,
+    set_rng_state,
+)
 
 
 class NonFiniteLossError(RuntimeError):
