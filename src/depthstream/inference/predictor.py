@@ -2,6 +2,15 @@
 
 >>> predictor = DepthPredictor.from_checkpoint("runs/quickstart/best.pt")   # doctest: +SKIP
 >>> depth = predictor.predict(np.asarray(PIL.Image.open("frame.png")))      # (H, W) metres
+
+Stereo-trained networks (``objective.name: stereo``, Godard et al. 2017) predict a left
+disparity ``d`` as a fraction of the image width instead of ``1 / (a σ + b)`` depth; the
+predictor turns it into metric depth ``fx · B / (d · W)`` with the calibration the checkpoint
+recorded from its training data (:func:`depthstream.training.stereo.stereo_checkpoint_info`)
+or the one passed to :meth:`DepthPredictor.predict` (``fx`` in pixels of the input image,
+``baseline``). ``post_process=True`` applies Godard's flip post-processing
+(:func:`depthstream.inference.postprocess.predict_with_flip`) to the disparity, or to the
+inverse depth of a depth network.
 """
 
 from __future__ import annotations
@@ -16,8 +25,11 @@ import torch
 import torch.nn.functional as F
 from PIL import Image
 
+from depthstream.inference.postprocess import predict_with_flip
+from depthstream.losses.stereo import disparity_to_depth
 from depthstream.models.depth_net import DepthNet
 from depthstream.training.checkpoint import load_checkpoint
+from depthstream.training.stereo import STEREO_OUTPUT, stereo_checkpoint_info
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
@@ -52,9 +64,26 @@ class DepthPredictor:
         input_size: ``(H, W)`` the network was trained at; inputs are resized to it and the
             depth is resized back to the input's resolution.
         device: ``"auto"`` picks CUDA when available.
+        output: ``"depth"`` (the network's ``depth`` output) or ``"stereo_disparity"`` (a
+            stereo network: channel 0 of its finest map is the left disparity's sigmoid).
+        disparity_scale: stereo: disparity = ``disparity_scale · σ`` (monodepth: 0.3).
+        fx_over_width, baseline: stereo: the default calibration, focal length as a fraction
+            of the image width and the baseline (depth comes in its unit).
+        post_process: Godard's flip post-processing of every prediction (not for stateful models).
     """
 
-    def __init__(self, model: DepthNet, input_size: tuple[int, int], device: str = "auto", precision: str = "auto"):
+    def __init__(
+        self,
+        model: DepthNet,
+        input_size: tuple[int, int],
+        device: str = "auto",
+        precision: str = "auto",
+        output: str = "depth",
+        disparity_scale: float = 0.3,
+        fx_over_width: float | None = None,
+        baseline: float | None = None,
+        post_process: bool = False,
+    ):
         from depthstream.models.depth_net import optimize_for_inference
         from depthstream.training.trainer import select_device
 
@@ -65,14 +94,36 @@ class DepthPredictor:
         self.runner = optimize_for_inference(self.model, precision)
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.stateful = bool(getattr(getattr(model, "bottleneck", None), "stateful", False))
+        if output not in ("depth", STEREO_OUTPUT):
+            raise ValueError(f"output must be 'depth' or '{STEREO_OUTPUT}', got {output!r}.")
+        if post_process and self.stateful:
+            raise ValueError(
+                "post_process needs a stateless network (the flipped image would share the state)."
+            )
+        self.output = output
+        self.disparity_scale = float(disparity_scale)
+        self.fx_over_width = fx_over_width
+        self.baseline = baseline
+        self.post_process = bool(post_process)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str = "auto", precision: str = "auto") -> DepthPredictor:
-        """Load a checkpoint written by ``depthstream train`` (``best.pt`` or ``last.pt``)."""
+    def from_checkpoint(
+        cls, path: str | Path, device: str = "auto", precision: str = "auto", post_process: bool = False
+    ) -> DepthPredictor:
+        """Load a checkpoint written by ``depthstream train`` (``best.pt`` or ``last.pt``).
+
+        A stereo checkpoint (:func:`~depthstream.training.stereo.stereo_checkpoint_info`) gives
+        a ``"stereo_disparity"`` predictor with the checkpoint's disparity scale and calibration.
+        """
         ckpt = load_checkpoint(path)
         model = DepthNet.from_payload(ckpt, source=str(path))
         size = ckpt.get("input_size") or [192, 640]
-        return cls(model, (size[0], size[1]), device=device, precision=precision)
+        info = stereo_checkpoint_info(ckpt)
+        stereo = {} if info is None else {"output": STEREO_OUTPUT, **info}
+        return cls(
+            model, (size[0], size[1]), device=device, precision=precision,
+            post_process=post_process, **stereo,
+        )
 
     def _prepare(self, image: Any) -> tuple[torch.Tensor, tuple[int, int]]:
         x = to_tensor_image(image).to(self.device)
@@ -81,15 +132,70 @@ class DepthPredictor:
             x = F.interpolate(x, size=self.input_size, mode="bilinear", align_corners=False, antialias=True)
         return x, original
 
+    def _stereo_disparity(self, x: torch.Tensor) -> torch.Tensor:
+        """Left disparity ``(B, 1, h, w)`` (fraction of the width) of a stereo network on ``x``."""
+        return self.disparity_scale * self.runner(x)["disp"][0][:, :1].float()
+
     @torch.inference_mode()
-    def predict(self, image: np.ndarray | Image.Image | torch.Tensor, state: Any = None, return_state: bool = False):
+    def predict_disparity(
+        self, image: np.ndarray | Image.Image | torch.Tensor, post_process: bool | None = None
+    ) -> np.ndarray:
+        """Left disparity ``(H, W)`` float32 of a stereo network, as a fraction of the image width.
+
+        At the resolution of ``image`` (bilinear resize; a width fraction does not change with
+        it). ``post_process`` (default: the predictor's) applies Godard's flip post-processing.
+
+        Raises:
+            ValueError: the network is not a stereo one.
+        """
+        if self.output != STEREO_OUTPUT:
+            raise ValueError("predict_disparity needs a stereo network (output 'stereo_disparity').")
+        x, original = self._prepare(image)
+        flip = self.post_process if post_process is None else post_process
+        disp = predict_with_flip(self._stereo_disparity, x) if flip else self._stereo_disparity(x)
+        if original != self.input_size:
+            disp = F.interpolate(disp, size=original, mode="bilinear", align_corners=False)
+        return disp[0, 0].cpu().numpy()
+
+    def _stereo_depth(self, image: Any, fx: float | None, baseline: float | None) -> np.ndarray:
+        """Metric depth ``fx · B / (d · W)`` of a stereo network, with the given or stored calibration."""
+        disp = torch.from_numpy(self.predict_disparity(image))
+        width = disp.shape[-1]
+        if fx is None and self.fx_over_width is not None:
+            fx = self.fx_over_width * width
+        baseline = self.baseline if baseline is None else baseline
+        if fx is None or baseline is None:
+            raise ValueError(
+                "this stereo network's checkpoint holds no calibration; pass fx (pixels, at the "
+                "input's resolution) and baseline to predict()."
+            )
+        return disparity_to_depth(disp, width, float(fx), float(baseline)).numpy()
+
+    @torch.inference_mode()
+    def predict(
+        self,
+        image: np.ndarray | Image.Image | torch.Tensor,
+        state: Any = None,
+        return_state: bool = False,
+        fx: float | None = None,
+        baseline: float | None = None,
+    ):
         """Metric depth ``(H, W)`` float32 at the resolution of ``image``.
 
         For a recurrent model pass the previous call's state (``return_state=True``) to
         stream; :class:`depthstream.inference.streaming.Streamer` does this for you.
+        For a stereo network, ``fx`` (pixels, at the resolution of ``image``) and ``baseline``
+        override the checkpoint's calibration (module docstring).
         """
+        if self.output == STEREO_OUTPUT:
+            depth = self._stereo_depth(image, fx, baseline)
+            return (depth, None) if return_state else depth
         x, original = self._prepare(image)
-        out = self.runner(x, state)
+        if self.post_process:  # flip-average the inverse depth (monodepth2 post-processes disparity)
+            inverse = predict_with_flip(lambda b: 1.0 / self.runner(b)["depth"].float(), x)
+            out = {"depth": 1.0 / inverse}
+        else:
+            out = self.runner(x, state)
         depth = out["depth"]
         if original != self.input_size:
             depth = F.interpolate(depth, size=original, mode="bilinear", align_corners=False)
