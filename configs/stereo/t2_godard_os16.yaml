@@ -9,3 +9,5 @@ base: t1_godard_os16.yaml
 name: t2_godard_os16
 train:
   out_dir: runs/stereo/t2_godard_os16
+eval:
+  post_process: true

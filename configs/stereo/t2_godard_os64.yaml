@@ -10,3 +10,5 @@ base: t1_godard_os64.yaml
 name: t2_godard_os64
 train:
   out_dir: runs/stereo/t2_godard_os64
+eval:
+  post_process: true

@@ -9,3 +9,5 @@ base: d2_os16_aspp_1-1-1-1.yaml
 name: t2_ours_a
 train:
   out_dir: runs/stereo/t2_ours_a
+eval:
+  post_process: true

@@ -12,3 +12,5 @@ model:
   bottleneck_args: {rates: [1]}
 train:
   out_dir: runs/stereo/t2_ours_b
+eval:
+  post_process: true

@@ -86,6 +86,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-depth", type=float, default=None, help="default: 80 (KITTI, metres), 150 (SCARED, mm)")
     p.add_argument("--median-scaling", action="store_true", help="per-image median scaling (always on for SCARED, eq. 14)")
     p.add_argument("--online", action="store_true", help="run whole test sequences frame by frame (recurrent models)")
+    p.add_argument("--post-process", action="store_true", help="Godard's flip averaging of the prediction")
     p.add_argument("--ncc", action="store_true", help="also NCC between target and synthesised frames (self-supervised models)")
     p.add_argument("--pose", action="store_true", help="also ATE / rotation error of the pose net on each test sequence")
     p.add_argument("--out", default=None, help="where to write metrics.json / metrics.md (default: beside the checkpoint)")
@@ -97,6 +98,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="output folder (default: <input>_depth beside the input)")
     p.add_argument("--raw", default="npy", choices=["npy", "png16"], help="raw depth format")
     p.add_argument("--fps", type=float, default=10.0, help="frame rate of a written video")
+    p.add_argument("--post-process", action="store_true", help="Godard's flip averaging of the prediction")
     p.add_argument("--device", default="auto")
 
     p = add("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.")
@@ -162,7 +164,7 @@ def _evaluate(args: argparse.Namespace) -> None:
     from depthstream.evaluation.runner import evaluate_offline, evaluate_online, write_report
     from depthstream.inference.predictor import DepthPredictor
 
-    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device)
+    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
     layout = open_layout(args.format, args.data, depth_source=args.depth_source, split_dir=args.split_dir)
     scared = args.format == "scared"
     cfg = EvalConfig(
@@ -170,10 +172,16 @@ def _evaluate(args: argparse.Namespace) -> None:
         max_depth=args.max_depth if args.max_depth is not None else (150.0 if scared else 80.0),
         crop=args.crop or ("none" if scared else "garg"),
         median_scaling=args.median_scaling or scared,
+        post_process=args.post_process,
         split=args.split,
     )
     entries = layout.split(args.split)
-    if args.online or predictor.stateful:
+    if predictor.output == "stereo_disparity":
+        from depthstream.evaluation.stereo import evaluate_stereo
+
+        # each image's own focal length and baseline turn the disparity into depth
+        report = evaluate_stereo(predictor, layout, entries, cfg, post_process=args.post_process, progress=True)
+    elif args.online or predictor.stateful:
         from depthstream.inference.streaming import Streamer
 
         streamer = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device)
@@ -212,7 +220,7 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _predict(args: argparse.Namespace) -> None:
     from depthstream.inference.predictor import DepthPredictor, predict_path
 
-    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device)
+    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
     outputs = predict_path(predictor, args.input, args.out, raw_format=args.raw, video_fps=args.fps)
     where = outputs.video or (outputs.colour[0].parent if outputs.colour else outputs.raw[0].parent)
     print(f"wrote {len(outputs.raw)} depth map(s): colour-mapped to {where}, raw ({args.raw}) to {outputs.raw[0].parent}")

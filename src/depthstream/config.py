@@ -142,6 +142,7 @@ class EvalConfig:
     max_depth: float = 80.0
     crop: str = "garg"  # garg | eigen | none
     median_scaling: bool = False
+    post_process: bool = False  # Godard's flip averaging of the prediction
     split: str = "test"
     batch_size: int = 4
 

@@ -62,11 +62,12 @@ def depth_panel(batch: dict[str, Any], outputs: dict[str, Any]) -> Tensor:
     """TensorBoard panel (input / prediction / GT / error) of the first sample."""
     from depthstream.viz import tensorboard_panel
 
+    gt = outputs.get("gt")
     return torch.as_tensor(
         tensorboard_panel(
             outputs["image"][0].detach().float().cpu(),
             outputs["depth"][0, 0].detach().float().cpu(),
-            outputs["gt"][0, 0].detach().float().cpu(),
+            None if gt is None else gt[0, 0].detach().float().cpu(),
         )
     )
 
