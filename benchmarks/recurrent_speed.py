@@ -1,0 +1,324 @@
+"""Table 3 of the recurrent-attention paper: time per frame and fps of the online models.
+
+Measures, in one run and through one inference path, the five rows of the paper's Table
+3 at batch 1 (default 192x640): Baseline, convGRU, convGRU + attention, convLSTM,
+convLSTM + attention. Each row's network is the one its Table 1 config builds
+(``configs/recurrent/*.yaml``; random weights: time does not depend on their values).
+
+Inference path: every row runs through the project's one inference path,
+:func:`depthstream.models.depth_net.optimize_for_inference` (``--mode``, default ``auto``:
+on a CPU with native bf16 that is channels_last + bf16 autocast, fp32 heads; on CUDA
+fp16), called once per frame with the state of the previous frame carried, as
+``DepthPredictor.predict`` runs it. The baseline goes the same way (its state is ``None``).
+
+Measurement: every round times one frame of every item in turn (round-robin), so a load
+change on a shared machine hits all rows alike; per row the median and the standard
+deviation over the rounds are reported (fps from the per-frame times). Wall time and the
+process's CPU time are both reported: with one thread the CPU time is the frame's compute
+without the waits for cores that other processes hold. Each recurrent row keeps its
+state across rounds, like a long video.
+
+A second table checks that streaming adds nothing: :meth:`Streamer.step` (inside the
+mode's autocast, on the same converted model) of each recurrent model against the
+baseline's per-frame forward plus that model's recurrent bottleneck alone (on the
+encoder's deepest feature, carrying its state), timed in the same rounds.
+
+Usage::
+
+    python benchmarks/recurrent_speed.py                        # 192x640, 1 and 2 threads
+    python benchmarks/recurrent_speed.py --threads 2 --repeats 30
+    python benchmarks/recurrent_speed.py --extra                # + the 512-channel attention rows
+    python benchmarks/recurrent_speed.py --mode fp32            # fp32 channels_last (eager: plain fp32)
+    python benchmarks/recurrent_speed.py --bf16-weights         # bf16 with weights cast once (proposal)
+    python benchmarks/recurrent_speed.py --device cuda --threads 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_depth_net import count_gflops, machine_description  # noqa: E402  (sibling script)
+from depthstream.config import ModelConfig, load_config  # noqa: E402
+from depthstream.inference.streaming import Streamer  # noqa: E402
+from depthstream.models.depth_net import (  # noqa: E402
+    INFERENCE_MODES,
+    InferenceRunner,
+    build_depth_net,
+    optimize_for_inference,
+)
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "recurrent"
+
+# Table 3 row -> the Table 1 config whose network it times
+ROWS: dict[str, str] = {
+    "Baseline": "baseline.yaml",
+    "convGRU": "convgru.yaml",
+    "convGRU + Attention": "convgru_weights_mod3.yaml",
+    "convLSTM": "convlstm.yaml",
+    "convLSTM + Attention": "convlstm_weights_mod3.yaml",
+}
+# the paper's Table 3 (ms per frame, GTX-1060 Max-Q)
+PAPER_MS = {
+    "Baseline": 14.2,
+    "convGRU": 15.7,
+    "convGRU + Attention": 17.4,
+    "convLSTM": 15.9,
+    "convLSTM + Attention": 17.6,
+}
+GOAL = 0.15  # issue 4: attention costs at most +15% over the baseline's time per frame
+
+
+def row_model_config(row: str, hidden_channels: int | None = None) -> ModelConfig:
+    """The :class:`ModelConfig` of a Table 3 row, read from its Table 1 config.
+
+    ``init_from`` is cleared (timing needs no trained weights); ``hidden_channels``
+    overrides the recurrent width (the ``--extra`` rows).
+    """
+    cfg = load_config(CONFIGS / ROWS[row]).model
+    args = dict(cfg.bottleneck_args)
+    if hidden_channels is not None:
+        args["hidden_channels"] = hidden_channels
+    return replace(cfg, init_from="", pretrained="none", bottleneck_args=args)
+
+
+@dataclass
+class Item:
+    """One timed callable, its per-round wall times and process CPU times (ms)."""
+
+    name: str
+    run: Callable[[], object]
+    times: list[float]
+    cpu_times: list[float] = field(default_factory=list)
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def time_round_robin(items: list[Item], rounds: int, warmup: int, device: torch.device) -> None:
+    """Call every item once per round, ``warmup`` untimed rounds first.
+
+    Appends the wall time (``time.perf_counter``) to ``item.times`` and the CPU time of this
+    process (``time.process_time``, all its threads) to ``item.cpu_times``, both in ms. With
+    one thread on a CPU the CPU time is the frame's compute without the time spent waiting
+    for cores that other processes hold: the load-robust figure on a shared machine.
+    """
+    for r in range(warmup + rounds):
+        for item in items:
+            _sync(device)
+            cpu0, start = time.process_time(), time.perf_counter()
+            item.run()
+            _sync(device)
+            wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
+            if r >= warmup:
+                item.times.append(wall * 1e3)
+                item.cpu_times.append(cpu * 1e3)
+
+
+def _std(values: list[float]) -> float:
+    return statistics.stdev(values) if len(values) > 1 else 0.0
+
+
+def _autocast(runner: InferenceRunner) -> contextlib.AbstractContextManager:
+    """The autocast context of ``runner``'s mode (a no-op context for fp32 modes)."""
+    if runner.dtype is None:
+        return contextlib.nullcontext()
+    return torch.autocast(runner.device.type, dtype=runner.dtype)
+
+
+def cast_weights_bf16(runner: InferenceRunner) -> None:
+    """Proposed for ``optimize_for_inference``'s bf16 mode: keep the weights in bf16 once.
+
+    Under bf16 autocast every convolution casts its fp32 weight to bf16 at every frame; at
+    batch 1 the recurrent block is weight-bound (8.8 M parameters for 2.1 GFLOPs), so that
+    cast is a third of its time. This casts the model to bf16 in place, except the
+    sigmoid heads (run in fp32 by the decoder) and the learnt initial state.
+    """
+    if runner.dtype != torch.bfloat16:
+        raise ValueError("--bf16-weights needs the bf16 inference mode (--mode bf16, or auto on a bf16 CPU).")
+    model = runner.model
+    model.to(torch.bfloat16)
+    model.decoder.heads.float()
+    if getattr(model.bottleneck, "initial_states", None) is not None:
+        model.bottleneck.initial_states.float()
+
+
+def runner_step(runner: InferenceRunner, image: Tensor) -> Callable[[], object]:
+    """One frame through the inference path, carrying the state (what ``DepthPredictor.predict`` runs)."""
+    holder: dict[str, object] = {"state": None}
+
+    def run() -> object:
+        out = runner(image, holder["state"])
+        holder["state"] = out["state"]
+        return out["depth"]
+
+    return run
+
+
+def streamer_step(runner: InferenceRunner, frame: Tensor, size: tuple[int, int]) -> Callable[[], object]:
+    """:meth:`Streamer.step` on ``runner``'s (converted) model, inside the runner's autocast."""
+    streamer = Streamer(runner.model, device=runner.device, input_size=size)
+
+    def run() -> object:
+        with _autocast(runner):
+            return streamer.step(frame)
+
+    return run
+
+
+def bottleneck_only(runner: InferenceRunner, image: Tensor) -> Callable[[], object]:
+    """The model's recurrent bottleneck alone, on its encoder's features of ``image``, carrying its state."""
+    model = runner.model
+    with torch.inference_mode(), _autocast(runner):
+        features = model.encoder(image.contiguous(memory_format=torch.channels_last)
+                                 if runner.channels_last else image)
+    holder: dict[str, object] = {"state": None}
+
+    def run() -> object:
+        with torch.inference_mode(), _autocast(runner):
+            out, holder["state"] = model.bottleneck(features, holder["state"])
+        return out
+
+    return run
+
+
+def _gflops(model: nn.Module, image: Tensor) -> float:
+    flags = [p.requires_grad for p in model.parameters()]
+    model.requires_grad_(False)  # FlopCounterMode's module hooks trip over the learnt h0 otherwise
+    try:
+        return count_gflops(model, image)
+    finally:
+        for p, flag in zip(model.parameters(), flags):
+            p.requires_grad_(flag)
+
+
+def measure(
+    height: int, width: int, rounds: int, warmup: int, device: torch.device, mode: str, extra: bool,
+    bf16_weights: bool = False,
+) -> tuple[list[tuple[str, float, Item]], list[tuple[str, Item, Item, Item]], str]:
+    """Build every row, time them round-robin; returns (rows, streaming-check rows, resolved mode)."""
+    specs: list[tuple[str, ModelConfig]] = [(row, row_model_config(row)) for row in ROWS]
+    if extra:
+        specs += [
+            ("convGRU + Attention, 512 ch.", row_model_config("convGRU + Attention", 512)),
+            ("convLSTM + Attention, 512 ch.", row_model_config("convLSTM + Attention", 512)),
+        ]
+    frame = torch.rand(3, height, width, generator=torch.Generator().manual_seed(0)).to(device)
+    image = frame.unsqueeze(0)
+    rows: list[tuple[str, float, Item]] = []
+    checks: list[tuple[str, Item, Item, Item]] = []
+    items: list[Item] = []
+    baseline_forward: Item | None = None
+    resolved = mode
+    for name, cfg in specs:
+        torch.manual_seed(0)
+        model = build_depth_net(cfg).to(device).eval()
+        gflops = _gflops(model, image)
+        runner = optimize_for_inference(model, mode)
+        resolved = runner.mode
+        if bf16_weights:
+            cast_weights_bf16(runner)
+            resolved = f"{runner.mode} + bf16 weights"
+        step = Item(f"{name}: step", runner_step(runner, image), [])
+        items.append(step)
+        rows.append((name, gflops, step))
+        if name == "Baseline":
+            baseline_forward = Item("Baseline: forward", runner_step(runner, image), [])
+            items.append(baseline_forward)
+        elif baseline_forward is not None and getattr(model.bottleneck, "stateful", False):
+            stream = Item(f"{name}: Streamer.step", streamer_step(runner, frame, (height, width)), [])
+            cell = Item(f"{name}: bottleneck", bottleneck_only(runner, image), [])
+            items += [stream, cell]
+            checks.append((name, stream, baseline_forward, cell))
+    time_round_robin(items, rounds, warmup, device)
+    return rows, checks, resolved
+
+
+def print_tables(rows: list[tuple[str, float, Item]], checks: list[tuple[str, Item, Item, Item]]) -> None:
+    """Print Table 3 (markdown) and the streaming check."""
+    base_ms = statistics.median(rows[0][2].times)
+    base_cpu = statistics.median(rows[0][2].cpu_times)
+    print("| Approach | GFLOPs/frame | Time (ms per frame) | Speed (fps) | vs baseline | CPU ms | CPU vs baseline | paper |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, gflops, item in rows:
+        ms, cpu = statistics.median(item.times), statistics.median(item.cpu_times)
+        fps = [1e3 / t for t in item.times]
+        paper = PAPER_MS.get(name)
+        paper_txt = f"{100 * (paper / PAPER_MS['Baseline'] - 1):+.0f}%" if paper else ""
+        first = item is rows[0][2]
+        rel = "" if first else f"{100 * (ms / base_ms - 1):+.1f}%"
+        rel_cpu = "" if first else f"{100 * (cpu / base_cpu - 1):+.1f}%"
+        print(
+            f"| {name} | {gflops:.2f} | {ms:.1f} ± {_std(item.times):.1f} | "
+            f"{statistics.median(fps):.2f} ± {_std(fps):.2f} | {rel} | {cpu:.1f} | {rel_cpu} | {paper_txt} |"
+        )
+    for name, _, item in rows:
+        if "Attention" in name and "512" not in name:
+            over = statistics.median(item.times) / base_ms - 1
+            over_cpu = statistics.median(item.cpu_times) / base_cpu - 1
+            verdict = "meets" if over <= GOAL else "misses"
+            print(f"goal: {name} {100 * over:+.1f}% over the baseline (CPU time {100 * over_cpu:+.1f}%), "
+                  f"{verdict} the +{100 * GOAL:.0f}% goal on wall time")
+    if checks:
+        print("\n| Streaming check | Streamer.step (ms) | per-frame forward + bottleneck alone (ms) | streaming overhead |")
+        print("|---|---:|---:|---:|")
+        for name, step, forward, cell in checks:
+            s = statistics.median(step.times)
+            # per round: the baseline forward and the bottleneck measured in the same round
+            parts = [f + c for f, c in zip(forward.times, cell.times)]
+            p = statistics.median(parts)
+            print(f"| {name} | {s:.1f} | {p:.1f} ({statistics.median(forward.times):.1f} + "
+                  f"{statistics.median(cell.times):.1f}) | {s - p:+.1f} ms ({100 * (s / p - 1):+.1f}%) |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--height", type=int, default=192)
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--repeats", type=int, default=20, help="timed rounds (every row once per round)")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed rounds first")
+    parser.add_argument("--threads", default="1,2", help="comma-separated torch thread counts; 0: torch's default")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--mode", default="auto", choices=INFERENCE_MODES,
+                        help="inference path (optimize_for_inference): auto is the project default")
+    parser.add_argument("--extra", action="store_true", help="also time attention with 512 channels per layer")
+    parser.add_argument("--bf16-weights", action="store_true",
+                        help="bf16 mode with the weights stored in bf16 once (a proposed change; see cast_weights_bf16)")
+    args = parser.parse_args(argv)
+    device = torch.device(args.device)
+    threads = [int(t) for t in args.threads.split(",") if t.strip()]
+    torch.set_flush_denormal(True)
+    for n in threads:
+        if n > 0:
+            torch.set_num_threads(n)
+        t0 = time.perf_counter()
+        rows, checks, mode = measure(args.height, args.width, args.repeats, args.warmup, device,
+                                     args.mode, args.extra, args.bf16_weights)
+        print(f"\n## {args.height}x{args.width}, batch 1, device {device}, inference mode {mode!r} "
+              f"(--mode {args.mode}), {args.repeats} rounds after {args.warmup} warm-up")
+        print(machine_description(device))
+        print()
+        print_tables(rows, checks)
+        print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
+              f"(above {os.cpu_count()} means the timings were contended); {time.perf_counter() - t0:.0f} s")
+        sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,331 @@
+"""Table 1 of the recurrent-attention paper on the built-in synthetic driving data.
+
+Trains every row of the paper's Table 1 (``configs/recurrent/*.yaml``) on one synthetic
+KITTI-raw set with the same budget, evaluates each online on the held-out test sequence
+(``depthstream evaluate CKPT --data ROOT --online``: complete sequences frame by frame,
+carrying the state, the Eigen metrics of the baseline, Garg crop, 80 m cap) and prints
+Table 1 as markdown with the machine, the budget and the data size.
+
+1. **Data**: ``synthesize("driving", ...)`` renders ``--sequences`` sequences of
+   ``--frames`` frames at ``--height`` x ``--width`` into ``<out>/data`` (reused when the
+   same sizes were rendered there before). Splits hold out whole sequences: the last for
+   test, the one before it for validation, the rest for training. Ground truth: the
+   renderer's dense ``proj_depth`` (no LiDAR simulation, which dominates render time).
+2. **Baseline** first (per-frame, batch ``--frame-batch``); its ``best.pt`` is the
+   ``model.init_from`` of every "+ weights" row (encoder and decoder copied exactly).
+3. **Recurrent rows**: clips of ``--clip-length`` frames, batch ``--clip-batch``, and the
+   paper's two-stage strategy inside the same budget: stage 1 trains ``--epochs`` minus
+   ``--stage2-epochs`` epochs with a learnable initial state; stage 2 continues from the
+   stage-1 ``best.pt`` (every part: encoder, recurrent block with its ``h0``, decoder) for
+   ``--stage2-epochs`` epochs with ``h0`` frozen (``h0_trainable: false``). One epoch of
+   clips covers the training frames once, as one epoch of the baseline does, so every row
+   sees the same frames the same number of times.
+
+Checkpoint sizes add up (model + Adam state, 60-230 MB each): ``last.pt`` files and
+consumed stage-1 checkpoints are deleted unless ``--keep-checkpoints``. Finished rows are
+cached in ``<out>/results/<row>.json`` and reused by a later run with the same settings
+(``--fresh`` retrains).
+
+Usage::
+
+    python benchmarks/recurrent_table1.py --quick                 # smoke run, 11 min on 2 busy cores
+    python benchmarks/recurrent_table1.py --out runs/table1       # 96x320, 8 x 60 frames, 20 epochs
+    python benchmarks/recurrent_table1.py --epochs 10 --rows baseline,convgru,convgru_weights_mod3_elu
+    python benchmarks/recurrent_table1.py --height 192 --width 640 --device cuda
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import io
+import json
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_depth_net import machine_description  # noqa: E402  (sibling script)
+from depthstream.config import ExperimentConfig, load_config  # noqa: E402
+from depthstream.evaluation.metrics import METRIC_NAMES  # noqa: E402
+from depthstream.training.run import train_experiment  # noqa: E402
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "recurrent"
+
+# (config stem, Table 1 row name, the paper's RMSE), in the paper's order
+ROWS: list[tuple[str, str, float]] = [
+    ("baseline", "Baseline", 4.397),
+    ("convlstm", "convLSTM", 4.536),
+    ("convlstm_weights", "convLSTM + weights", 4.181),
+    ("convlstm_weights_mod1", "convLSTM + weights + mod. 1", 4.203),
+    ("convlstm_weights_mod2", "convLSTM + weights + mod. 2", 4.205),
+    ("convlstm_weights_mod3", "convLSTM + weights + mod. 3", 4.168),
+    ("convgru", "convGRU", 4.437),
+    ("convgru_weights", "convGRU + weights", 4.188),
+    ("convgru_weights_mod1", "convGRU + weights + mod. 1", 4.210),
+    ("convgru_weights_mod2", "convGRU + weights + mod. 2", 4.211),
+    ("convgru_weights_mod3", "convGRU + weights + mod. 3", 4.196),
+    ("convgru_weights_mod3_elu", "convGRU + weights + mod. 3 + ELU", 4.104),
+]
+# the table's columns: (metrics.json key, header), the paper's Table 2 order
+COLUMNS = [
+    ("rmse", "RMSE ↓"), ("rmse_log", "RMSE log ↓"), ("abs_rel", "Abs Rel ↓"), ("sq_rel", "Sq Rel ↓"),
+    ("a1", "δ<1.25 ↑"), ("a2", "δ<1.25² ↑"), ("a3", "δ<1.25³ ↑"),
+]
+assert {k for k, _ in COLUMNS} == set(METRIC_NAMES)
+
+# Parts that stage 2 copies from the stage-1 checkpoint: all of them, h0 included.
+STAGE2_PARTS = ("encoder.", "bottleneck.", "decoder.")
+
+QUICK = {"sequences": 3, "frames": 12, "epochs": 2, "clip_length": 4, "clip_batch": 2, "frame_batch": 4,
+         "height": 64, "width": 192}
+
+
+@contextlib.contextmanager
+def preload_every_part(prefixes: tuple[str, ...] = STAGE2_PARTS) -> Iterator[None]:
+    """Within the block, ``model.init_from`` in :func:`train_experiment` copies ``prefixes``.
+
+    ``train_experiment`` calls ``preload_weights(model, init_from)`` with its default
+    prefixes (encoder and decoder: the "+ weights" rows). Stage 2 of the training strategy
+    must also copy the recurrent block and its learnt ``h0``. Until the config has a field
+    for it (proposed: ``model.init_parts: [encoder, bottleneck, decoder]``), this swaps
+    :func:`depthstream.models.preload.preload_weights` for a call with ``prefixes``.
+    """
+    import depthstream.models.preload as preload
+
+    original = preload.preload_weights
+    preload.preload_weights = functools.partial(original, prefixes=prefixes)
+    try:
+        yield
+    finally:
+        preload.preload_weights = original
+
+
+def stage2_overrides(stage1_checkpoint: str | Path, out_dir: str | Path, epochs: int) -> list[str]:
+    """``key=value`` overrides that turn a recurrent row's config into its training stage 2.
+
+    Start from the stage-1 checkpoint (with :func:`preload_every_part`) and freeze the learnt
+    initial state: it is still used at the start of every sequence, no longer trained.
+    """
+    return [
+        f"model.init_from={stage1_checkpoint}",
+        "model.bottleneck_args.h0_trainable=false",
+        f"train.out_dir={out_dir}",
+        f"train.epochs={epochs}",
+    ]
+
+
+def train_stage2(cfg: ExperimentConfig) -> Path:
+    """:func:`train_experiment` with ``init_from`` copying every part (stage 2); returns the run dir."""
+    with preload_every_part():
+        return train_experiment(cfg)
+
+
+def render_data(root: Path, sequences: int, frames: int, height: int, width: int, seed: int) -> dict:
+    """Render the synthetic driving set into ``root`` once; a later call with the same sizes reuses it."""
+    from depthstream.data.synth import synthesize
+
+    spec = {"scene": "driving", "sequences": sequences, "frames": frames, "height": height,
+            "width": width, "seed": seed, "depth": "proj_depth (dense)"}
+    stamp = root / "table1_data.json"
+    if stamp.is_file():
+        if json.loads(stamp.read_text()) != spec:
+            raise ValueError(
+                f"'{root}' holds another synthetic set ({stamp.read_text().strip()}); "
+                "choose another --out or delete it."
+            )
+        print(f"reusing the synthetic driving set in {root}")
+        return spec
+    print(f"rendering {sequences} synthetic driving sequences x {frames} frames at {height}x{width} into {root}")
+    synthesize(scene="driving", out=root, sequences=sequences, frames=frames, height=height, width=width,
+               seed=seed, velodyne=False, progress=True)
+    stamp.write_text(json.dumps(spec))
+    return spec
+
+
+def evaluate_online_cli(checkpoint: Path, data_root: Path, out_dir: Path, device: str) -> dict[str, float]:
+    """``depthstream evaluate CKPT --data ROOT --online``; returns the ``all`` metrics of its metrics.json."""
+    from depthstream.cli import main as cli_main
+
+    argv = ["evaluate", str(checkpoint), "--data", str(data_root), "--online", "--out", str(out_dir),
+            "--device", device]
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured), contextlib.redirect_stderr(captured):
+        code = cli_main(argv)
+    if code != 0:
+        raise RuntimeError(f"depthstream {' '.join(argv)} failed:\n{captured.getvalue()}")
+    return json.loads((out_dir / "metrics.json").read_text())["all"]
+
+
+def _train_seconds(run_dir: Path) -> float:
+    history = json.loads((run_dir / "metrics.json").read_text())
+    return float(sum(r.get("seconds", 0.0) for r in history))
+
+
+def _tidy(run_dir: Path, keep_best: bool) -> None:
+    (run_dir / "last.pt").unlink(missing_ok=True)
+    if not keep_best:
+        (run_dir / "best.pt").unlink(missing_ok=True)
+
+
+def run_row(
+    stem: str, args: argparse.Namespace, common: list[str], data_root: Path, baseline_ckpt: Path | None
+) -> dict:
+    """Train one Table 1 row (both stages for recurrent rows), evaluate it online; returns its record."""
+    out = Path(args.out)
+    config = CONFIGS / f"{stem}.yaml"
+    run_dir = out / "runs" / stem
+    cfg = load_config(config, common)
+    recurrent = cfg.data.sequence_length > 1
+    stage2 = args.stage2_epochs if recurrent else 0
+    stage1_epochs = args.epochs - stage2
+    overrides = [*common, f"train.out_dir={run_dir}", f"train.epochs={stage1_epochs}"]
+    if recurrent:
+        overrides += [f"data.sequence_length={args.clip_length}", f"train.batch_size={args.clip_batch}"]
+    else:
+        overrides += [f"train.batch_size={args.frame_batch}"]
+    if cfg.model.init_from:
+        if baseline_ckpt is None:
+            raise ValueError(f"row '{stem}' preloads the baseline: run the 'baseline' row first.")
+        overrides.append(f"model.init_from={baseline_ckpt}")
+    t0 = time.time()
+    train_experiment(load_config(config, overrides))
+    seconds = _train_seconds(run_dir)
+    final = run_dir / "best.pt"
+    if stage2 > 0:
+        stage2_dir = out / "runs" / f"{stem}_stage2"
+        train_stage2(load_config(config, overrides + stage2_overrides(final, stage2_dir, stage2)))
+        seconds += _train_seconds(stage2_dir)
+        _tidy(run_dir, keep_best=args.keep_checkpoints)
+        final = stage2_dir / "best.pt"
+        run_dir = stage2_dir
+    metrics = evaluate_online_cli(final, data_root, out / "eval" / stem, args.device)
+    keep = args.keep_checkpoints or stem == "baseline"
+    if not args.keep_checkpoints:
+        (run_dir / "last.pt").unlink(missing_ok=True)
+        if not keep:
+            final.unlink(missing_ok=True)
+    return {"row": stem, "metrics": metrics, "train_seconds": seconds, "wall_seconds": time.time() - t0,
+            "stage1_epochs": stage1_epochs, "stage2_epochs": stage2, "checkpoint": str(final)}
+
+
+def format_table(records: list[dict], header: str) -> str:
+    """Table 1 as markdown: one line per row with the seven metrics, the paper's RMSE and the training time."""
+    names = {stem: (name, rmse) for stem, name, rmse in ROWS}
+    lines = [header, "", "| Method | " + " | ".join(h for _, h in COLUMNS) + " | paper RMSE | train s |",
+             "|---|" + "---:|" * (len(COLUMNS) + 2)]
+    for rec in records:
+        name, paper = names[rec["row"]]
+        m = rec["metrics"]
+        values = " | ".join(f"{m[k]:.3f}" for k, _ in COLUMNS)
+        lines.append(f"| {name} | {values} | {paper:.3f} | {rec['train_seconds']:.0f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run: 3 sequences x 12 frames at 64x192, 2 epochs (1 + 1), clips of 4, batch 2 "
+                             "(options given explicitly still win)")
+    parser.add_argument("--out", default="runs/recurrent_table1", help="data, runs and tables go here")
+    parser.add_argument("--height", type=int, default=96)
+    parser.add_argument("--width", type=int, default=320)
+    parser.add_argument("--sequences", type=int, default=8, help="rendered sequences (last: test, one before: val)")
+    parser.add_argument("--frames", type=int, default=60, help="frames per sequence")
+    parser.add_argument("--seed", type=int, default=0, help="render and training seed")
+    parser.add_argument("--epochs", type=int, default=20, help="epochs per row (recurrent rows: both stages together)")
+    parser.add_argument("--stage2-epochs", type=int, default=None,
+                        help="of those, epochs of stage 2 (frozen h0); default half; 0: one stage")
+    parser.add_argument("--clip-length", type=int, default=10, help="T of the training clips")
+    parser.add_argument("--clip-batch", type=int, default=6, help="clips per batch (paper: 6)")
+    parser.add_argument("--frame-batch", type=int, default=24, help="baseline frames per batch (paper: 24)")
+    parser.add_argument("--lr", type=float, default=None, help="learning rate of every row (default: the configs' 1e-4)")
+    parser.add_argument("--rows", default="", help="comma-separated config stems (default: every row)")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--keep-checkpoints", action="store_true")
+    parser.add_argument("--fresh", action="store_true", help="retrain rows that have cached results")
+    args = parser.parse_args(argv)
+    if args.quick:
+        for key, value in QUICK.items():
+            if parser.get_default(key) == getattr(args, key):
+                setattr(args, key, value)
+    if args.stage2_epochs is None:
+        args.stage2_epochs = args.epochs // 2
+    if not 0 <= args.stage2_epochs < args.epochs:
+        parser.error("--stage2-epochs must be at least 0 and below --epochs.")
+    stems = [s.strip() for s in args.rows.split(",") if s.strip()] or [stem for stem, _, _ in ROWS]
+    unknown = sorted(set(stems) - {stem for stem, _, _ in ROWS})
+    if unknown:
+        parser.error(f"unknown rows {', '.join(unknown)}; choose from {', '.join(s for s, _, _ in ROWS)}.")
+    stems = [stem for stem, _, _ in ROWS if stem in stems]  # the paper's order, baseline first
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    out = Path(args.out)
+    t0 = time.time()
+    data_root = out / "data"
+    spec = render_data(data_root, args.sequences, args.frames, args.height, args.width, args.seed)
+    common = [
+        f"data.root={data_root}", f"data.height={args.height}", f"data.width={args.width}",
+        "data.depth_source=proj_depth", "data.num_workers=0", f"train.seed={args.seed}",
+        f"train.device={args.device}", "train.progress=false",
+    ]
+    if args.lr is not None:
+        common.append(f"optim.lr={args.lr}")
+    settings = {k: getattr(args, k) for k in ("height", "width", "sequences", "frames", "seed", "epochs",
+                                              "stage2_epochs", "clip_length", "clip_batch", "frame_batch", "lr")}
+    results_dir = out / "results"
+    results_dir.mkdir(parents=True, exist_ok=True)
+    baseline_ckpt = out / "runs" / "baseline" / "best.pt"
+    records = []
+    for stem in stems:
+        cached = results_dir / f"{stem}.json"
+        if cached.is_file() and not args.fresh:
+            record = json.loads(cached.read_text())
+            if record.get("settings") == settings:
+                print(f"{stem}: reusing the cached result in {cached}")
+                records.append(record)
+                continue
+        print(f"{stem}: training ({time.time() - t0:.0f} s so far)")
+        sys.stdout.flush()
+        record = run_row(stem, args, common, data_root, baseline_ckpt if baseline_ckpt.is_file() else None)
+        record["settings"] = settings
+        cached.write_text(json.dumps(record, indent=2))
+        print(f"{stem}: RMSE {record['metrics']['rmse']:.3f}, abs_rel {record['metrics']['abs_rel']:.3f} "
+              f"({record['train_seconds']:.0f} s training)")
+        records.append(record)
+
+    from depthstream.data.formats import open_layout
+
+    layout = open_layout("kitti_raw", str(data_root), depth_source="proj_depth")
+    sizes = {split: len(layout.split(split)) for split in ("train", "val", "test")}
+    test_frames = int(records[0]["metrics"]["count"]) if records else 0
+    from depthstream.training.trainer import select_device
+
+    machine = machine_description(select_device(args.device)).replace("\n", "; ")
+    header = "\n".join([
+        f"Table 1 on synthetic driving data ({spec['sequences']} sequences x {spec['frames']} frames at "
+        f"{args.height}x{args.width}, seed {args.seed}; split entries train {sizes['train']}, val {sizes['val']}, "
+        f"test {sizes['test']}; dense proj_depth GT; online evaluation over the complete test sequence, "
+        f"{test_frames} frames scored, Garg crop, 80 m cap).",
+        f"Budget per row: {args.epochs} epochs (recurrent rows: {args.epochs - args.stage2_epochs} with a learnable h0 "
+        f"+ {args.stage2_epochs} with it frozen), Adam {args.lr or 1e-4:g} x 0.96/epoch; baseline batch {args.frame_batch} frames, "
+        f"recurrent batch {args.clip_batch} clips of {args.clip_length} frames; ImageNet weights: none.",
+        f"Machine: {machine}. Total wall time {time.time() - t0:.0f} s.",
+    ])
+    table = format_table(records, header)
+    print("\n" + table)
+    (out / "table1.md").write_text(table + "\n")
+    (out / "table1.json").write_text(json.dumps(records, indent=2))
+    print(f"\nwritten to {out / 'table1.md'} and {out / 'table1.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

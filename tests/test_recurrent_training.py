@@ -1,0 +1,270 @@
+"""The recurrent paper's training strategy through the real training path, and online evaluation.
+
+One tiny synthetic driving set (3 sequences x 8 frames at 64x96: train / val / test) and
+the real Table 1 configs (``configs/recurrent``) run through ``train_experiment``:
+
+* the "Baseline" row, one step;
+* the "convGRU + weights + mod. 3 + ELU" row, stage 1 (learnable h0, encoder and decoder
+  preloaded from the baseline), one step;
+* its stage 2 (every part preloaded from stage 1, h0 frozen), one step, with the
+  helpers of ``benchmarks/recurrent_table1.py``;
+* ``depthstream evaluate CKPT --data ROOT --online`` on the stage-2 checkpoint.
+
+Spies on ``preload_weights`` and ``fit`` see the network between its construction and
+its first optimisation step; ``on_step`` sees its gradients after every step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import depthstream.models.preload as preload_module
+import depthstream.training.run as run_module
+from depthstream.config import load_config
+from depthstream.data.formats import open_layout
+from depthstream.data.synth import synthesize
+from depthstream.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
+from depthstream.training.checkpoint import load_checkpoint
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIGS = REPO / "configs" / "recurrent"
+ROW = CONFIGS / "convgru_weights_mod3_elu.yaml"
+H, W = 64, 96
+
+
+def _runner_module():
+    spec = importlib.util.spec_from_file_location("recurrent_table1", REPO / "benchmarks" / "recurrent_table1.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+table1 = _runner_module()
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("recurrent") / "kitti"
+    synthesize("driving", root, sequences=3, frames=8, height=H, width=W, seed=0, progress=False, velodyne=False)
+    return root
+
+
+def _common(root: Path, out: Path) -> list[str]:
+    return [
+        f"data.root={root}", f"data.height={H}", f"data.width={W}", "data.depth_source=proj_depth",
+        "data.num_workers=0", "train.device=cpu", "train.progress=false", "train.epochs=1",
+        f"train.out_dir={out}",
+    ]
+
+
+def _snapshot(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+@contextlib.contextmanager
+def _spies(record: dict):
+    """Record the model before / after ``preload_weights`` and when ``fit`` starts; the h0 gradients per step."""
+    real_preload, real_fit = preload_module.preload_weights, run_module.fit
+
+    def spy_preload(model, checkpoint, *args, **kwargs):
+        record["before_preload"] = _snapshot(model)
+        copied = real_preload(model, checkpoint, *args, **kwargs)
+        record["copied"] = copied
+        return copied
+
+    def spy_fit(cfg, model, *args, **kwargs):
+        record["model"] = model
+        record["at_fit"] = _snapshot(model)
+        return real_fit(cfg, model, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(preload_module, "preload_weights", spy_preload)
+        mp.setattr(run_module, "fit", spy_fit)
+        yield
+
+
+def _on_step(record: dict):
+    def on_step(_state) -> None:
+        bottleneck = record["model"].bottleneck
+        record.setdefault("h0_grads", []).append(
+            [None if p.grad is None else p.grad.detach().clone() for p in bottleneck.initial_states]
+        )
+        record.setdefault("cell_grads", []).append(
+            [None if p.grad is None else float(p.grad.abs().sum()) for p in bottleneck.cells.parameters()]
+        )
+
+    return on_step
+
+
+@pytest.fixture(scope="module")
+def baseline(data, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "baseline"
+    cfg = load_config(CONFIGS / "baseline.yaml", [*_common(data, out), "train.batch_size=4"])
+    torch.manual_seed(0)  # the network's initial weights (fit seeds everything else)
+    run_module.train_experiment(cfg)
+    return out / "best.pt"
+
+
+def _clip_overrides(data: Path, out: Path) -> list[str]:
+    return [*_common(data, out), "data.sequence_length=4", "train.batch_size=2"]
+
+
+@pytest.fixture(scope="module")
+def stage1(data, baseline, tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("runs") / "stage1"
+    cfg = load_config(ROW, [*_clip_overrides(data, out), f"model.init_from={baseline}"])
+    record: dict = {"cfg": cfg, "out": out}
+    torch.manual_seed(1)
+    with _spies(record):
+        run_module.train_experiment(cfg, on_step=_on_step(record))
+    return record
+
+
+@pytest.fixture(scope="module")
+def stage2(data, stage1, tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("runs") / "stage2"
+    overrides = _clip_overrides(data, out) + table1.stage2_overrides(stage1["out"] / "best.pt", out, 1)
+    cfg = load_config(ROW, overrides)
+    record: dict = {"cfg": cfg, "out": out}
+    torch.manual_seed(2)
+    with _spies(record), table1.preload_every_part():
+        run_module.train_experiment(cfg, on_step=_on_step(record))
+    return record
+
+
+def test_plus_weights_copies_the_baseline_encoder_and_decoder_exactly(baseline, stage1):
+    source = load_checkpoint(baseline)["model"]
+    before, at_fit = stage1["before_preload"], stage1["at_fit"]
+    parts = [k for k in at_fit if k.startswith(("encoder.", "decoder."))]
+    # the decoder input is 256 + 256 = 512 channels like the baseline's: the whole decoder is copied
+    assert sorted(parts) == sorted(k for k in source if k.startswith(("encoder.", "decoder.")))
+    assert sorted(stage1["copied"]) == sorted(parts)
+    for name in parts:
+        assert torch.equal(at_fit[name], source[name]), name
+    # the copy did something: the fresh network's weights were not the baseline's
+    changed = [n for n in parts if n.endswith("weight") and not torch.equal(before[n], source[n])]
+    assert len(changed) == len([n for n in parts if n.endswith("weight")])
+    # the recurrent block starts fresh: h0 at zero, cell weights as initialised
+    bottleneck = [k for k in at_fit if k.startswith("bottleneck.")]
+    assert bottleneck and all(torch.equal(at_fit[k], before[k]) for k in bottleneck)
+    assert all(not at_fit[k].any() for k in bottleneck if "initial_states" in k)
+
+
+def test_learnable_h0_gets_gradients_in_stage_1(stage1):
+    model = stage1["model"]
+    h0 = list(model.bottleneck.initial_states)
+    assert len(h0) == 2 and all(p.requires_grad for p in h0)  # h1 and h2 of the two ConvGRU layers
+    assert stage1["h0_grads"], "no training step ran"
+    for grads in stage1["h0_grads"]:
+        assert all(g is not None and g.abs().sum() > 0 for g in grads)
+    # and the optimiser used them: the learnt h0 moved away from its zero start
+    trained = load_checkpoint(stage1["out"] / "last.pt")["model"]
+    for i in range(2):
+        assert trained[f"bottleneck.initial_states.{i}"].abs().max() > 0
+
+
+def test_stage_2_starts_from_every_stage_1_part_and_freezes_h0(stage1, stage2):
+    source = load_checkpoint(stage1["out"] / "best.pt")["model"]
+    at_fit = stage2["at_fit"]
+    assert sorted(at_fit) == sorted(source)
+    for name, value in source.items():  # encoder, recurrent cells, h0 and decoder
+        assert torch.equal(at_fit[name], value), name
+    h0_names = [f"bottleneck.initial_states.{i}" for i in range(2)]
+    assert all(source[n].abs().max() > 0 for n in h0_names)  # a learnt, non-zero h0 is what is carried
+
+    model = stage2["model"]
+    assert all(not p.requires_grad for p in model.bottleneck.initial_states)
+    assert stage2["h0_grads"], "no training step ran"
+    for grads, cell_grads in zip(stage2["h0_grads"], stage2["cell_grads"], strict=True):
+        assert all(g is None for g in grads)  # h0: no gradient at all
+        assert all(g is not None for g in cell_grads) and sum(cell_grads) > 0  # the cells still learn
+    trained = load_checkpoint(stage2["out"] / "last.pt")["model"]
+    for name in h0_names:
+        assert torch.equal(trained[name], source[name])
+    cells = [n for n in source if n.startswith("bottleneck.cells.")]
+    assert any(not torch.equal(trained[n], source[n]) for n in cells)
+
+
+@pytest.fixture(scope="module")
+def lively_checkpoint(stage2, tmp_path_factory) -> Path:
+    """The stage-2 checkpoint with weights under which the state visibly changes the depth.
+
+    After one step the tiny network still predicts about the maximum depth everywhere, so
+    the carried state moves the metrics by only ~1e-6. Here the decoder and the recurrent
+    convolutions get variance-preserving init and the heads a small gain and a bias that puts
+    the depth near 12 m (as tests/test_streaming.py does); everything else in the file stays.
+    """
+    from depthstream.models.depth_net import DepthNet
+    from depthstream.training.checkpoint import save_checkpoint
+
+    payload = load_checkpoint(stage2["out"] / "best.pt")
+    model = DepthNet.from_payload(payload)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        for module in model.decoder.modules():
+            if isinstance(module, torch.nn.Conv2d):
+                torch.nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
+                torch.nn.init.zeros_(module.bias)
+        for head in model.decoder.heads:
+            head[1].weight.mul_(0.02)
+            head[1].bias.fill_(-4.9)  # sigmoid 0.0074: depth 1 / (a σ + b) ≈ 12 m
+        for module in model.bottleneck.modules():
+            if isinstance(module, torch.nn.Conv2d):
+                torch.nn.init.kaiming_normal_(module.weight, nonlinearity="linear")
+    payload["model"] = model.state_dict()
+    path = tmp_path_factory.mktemp("lively") / "best.pt"
+    save_checkpoint(payload, path)
+    return path
+
+
+def _manual_online(checkpoint: Path, root: Path, reset_every_frame: bool) -> tuple[dict[str, float], int]:
+    """Stream each test sequence through Streamer, score the split's frames with compute_depth_metrics."""
+    from depthstream.inference.predictor import DepthPredictor
+    from depthstream.inference.streaming import Streamer
+
+    predictor = DepthPredictor.from_checkpoint(checkpoint, device="cpu")
+    streamer = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device)
+    layout = open_layout("kitti_raw", str(root), depth_source="proj_depth")
+    entries = layout.split("test")
+    scored = {(e.sequence, e.frame) for e in entries}
+    rows = []
+    for sequence in sorted({e.sequence for e in entries}):
+        streamer.reset()
+        for frame in range(layout.num_frames(sequence)):
+            if reset_every_frame:
+                streamer.reset()
+            pred = streamer.step(layout.image(sequence, frame))
+            if (sequence, frame) in scored:
+                gt = layout.depth(sequence, frame)
+                rows.append(compute_depth_metrics(pred, gt, min_depth=1e-3, max_depth=80.0, crop="garg"))
+    return {k: float(np.mean([r[k] for r in rows])) for k in METRIC_NAMES}, len(entries)
+
+
+def test_cli_online_evaluation_scores_every_test_frame_carrying_the_state(data, lively_checkpoint, tmp_path):
+    from depthstream.cli import main
+
+    checkpoint = lively_checkpoint
+    out = tmp_path / "eval"
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        code = main(["evaluate", str(checkpoint), "--data", str(data), "--online", "--out", str(out), "--device", "cpu"])
+    assert code == 0, captured.getvalue()
+    reported = json.loads((out / "metrics.json").read_text())["all"]
+
+    carried, num_test = _manual_online(checkpoint, data, reset_every_frame=False)
+    fresh, _ = _manual_online(checkpoint, data, reset_every_frame=True)
+    assert reported["count"] == num_test == 6  # every test frame (1..6 of the test sequence) is scored
+    for key in METRIC_NAMES:
+        assert reported[key] == pytest.approx(carried[key], rel=1e-9, abs=1e-12), key
+    # carrying the state matters (3.6e-4 relative on these weights), 1e5 x the tolerance above:
+    # an evaluation that restarts the state at every frame fails the equality
+    change = max(abs(carried[k] - fresh[k]) / abs(carried[k]) for k in ("abs_rel", "rmse", "rmse_log"))
+    assert change > 1e-5, (carried, fresh)
