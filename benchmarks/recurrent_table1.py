@@ -38,12 +38,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import functools
 import io
 import json
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -78,41 +76,20 @@ COLUMNS = [
 ]
 assert {k for k, _ in COLUMNS} == set(METRIC_NAMES)
 
-# Parts that stage 2 copies from the stage-1 checkpoint: all of them, h0 included.
-STAGE2_PARTS = ("encoder.", "bottleneck.", "decoder.")
 
 QUICK = {"sequences": 3, "frames": 12, "epochs": 2, "clip_length": 4, "clip_batch": 2, "frame_batch": 4,
          "height": 64, "width": 192}
 
 
-@contextlib.contextmanager
-def preload_every_part(prefixes: tuple[str, ...] = STAGE2_PARTS) -> Iterator[None]:
-    """Within the block, ``model.init_from`` in :func:`train_experiment` copies ``prefixes``.
-
-    ``train_experiment`` calls ``preload_weights(model, init_from)`` with its default
-    prefixes (encoder and decoder: the "+ weights" rows). Stage 2 of the training strategy
-    must also copy the recurrent block and its learnt ``h0``. Until the config has a field
-    for it (proposed: ``model.init_parts: [encoder, bottleneck, decoder]``), this swaps
-    :func:`depthstream.models.preload.preload_weights` for a call with ``prefixes``.
-    """
-    import depthstream.models.preload as preload
-
-    original = preload.preload_weights
-    preload.preload_weights = functools.partial(original, prefixes=prefixes)
-    try:
-        yield
-    finally:
-        preload.preload_weights = original
-
-
 def stage2_overrides(stage1_checkpoint: str | Path, out_dir: str | Path, epochs: int) -> list[str]:
     """``key=value`` overrides that turn a recurrent row's config into its training stage 2.
 
-    Start from the stage-1 checkpoint (with :func:`preload_every_part`) and freeze the learnt
-    initial state: it is still used at the start of every sequence, no longer trained.
+    Start from every part of the stage-1 checkpoint and freeze the learnt initial state: it
+    is still used at the start of every sequence, no longer trained.
     """
     return [
         f"model.init_from={stage1_checkpoint}",
+        "model.init_parts=[encoder,bottleneck,decoder]",
         "model.bottleneck_args.h0_trainable=false",
         f"train.out_dir={out_dir}",
         f"train.epochs={epochs}",
@@ -120,9 +97,8 @@ def stage2_overrides(stage1_checkpoint: str | Path, out_dir: str | Path, epochs:
 
 
 def train_stage2(cfg: ExperimentConfig) -> Path:
-    """:func:`train_experiment` with ``init_from`` copying every part (stage 2); returns the run dir."""
-    with preload_every_part():
-        return train_experiment(cfg)
+    """:func:`train_experiment` of a stage-2 config (see :func:`stage2_overrides`); returns the run dir."""
+    return train_experiment(cfg)
 
 
 def render_data(root: Path, sequences: int, frames: int, height: int, width: int, seed: int) -> dict:

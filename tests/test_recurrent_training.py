@@ -135,7 +135,7 @@ def stage2(data, stage1, tmp_path_factory) -> dict:
     cfg = load_config(ROW, overrides)
     record: dict = {"cfg": cfg, "out": out}
     torch.manual_seed(2)
-    with _spies(record), table1.preload_every_part():
+    with _spies(record):
         run_module.train_experiment(cfg, on_step=_on_step(record))
     return record
 

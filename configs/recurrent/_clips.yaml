@@ -14,8 +14,7 @@
 #       model.init_from=runs/recurrent/<row>/best.pt model.init_parts=[encoder,bottleneck,decoder] \
 #       model.bottleneck_args.h0_trainable=false train.out_dir=runs/recurrent/<row>_stage2
 #
-# (model.init_parts is the proposed config field that makes init_from copy the recurrent
-# block and h0 too; until it exists, benchmarks/recurrent_table1.py runs stage 2 itself.)
+# (model.init_parts makes init_from copy the recurrent block and its learnt h0 too.)
 base: ../baseline_resnet18.yaml
 data:
   sequence_length: 10

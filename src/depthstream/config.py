@@ -69,6 +69,7 @@ class ModelConfig:
     encoder_args: dict[str, Any] = field(default_factory=dict)  # e.g. {output_stride: 16}
     pretrained: str = "none"  # none | imagenet | path to a torchvision state-dict file
     init_from: str = ""  # a trained checkpoint whose matching weights are copied in first
+    init_parts: list[str] = field(default_factory=lambda: ["encoder", "decoder"])  # which parts init_from copies
     bottleneck: str = "identity"
     bottleneck_args: dict[str, Any] = field(default_factory=dict)
     decoder: str = "unet"
@@ -258,6 +259,9 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
         (cfg.train.batch_size >= 1, "train.batch_size", "at least 1"),
         (1 <= cfg.model.num_scales <= 5, "model.num_scales", "between 1 and 5"),
     ]
+    bad_parts = [p for p in cfg.model.init_parts if p not in ("encoder", "bottleneck", "decoder")]
+    if bad_parts:
+        raise ConfigError(f"config field 'model.init_parts' has {bad_parts!r}; choose from encoder, bottleneck, decoder.")
     for ok, path, what in checks:
         if not ok:
             raise ConfigError(f"config field '{path}' must be {what}.")

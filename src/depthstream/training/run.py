@@ -54,8 +54,9 @@ def train_experiment(cfg: ExperimentConfig, resume: bool = False, on_step=None) 
     if cfg.model.init_from and not resume:
         from depthstream.models.preload import preload_weights
 
-        copied = preload_weights(model, cfg.model.init_from)
-        print(f"initialised {len(copied)} tensors of the encoder and decoder from {cfg.model.init_from}")
+        parts = cfg.model.init_parts
+        copied = preload_weights(model, cfg.model.init_from, prefixes=tuple(f"{p}." for p in parts))
+        print(f"initialised {len(copied)} tensors of the {', '.join(parts)} from {cfg.model.init_from}")
     extra = {"input_size": [cfg.data.height, cfg.data.width], "data_config": to_dict(cfg.data)}
     return fit(
         cfg,
