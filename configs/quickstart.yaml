@@ -11,7 +11,7 @@ data:
 optim:
   lr: 5.0e-4
 train:
-  epochs: 6
+  epochs: 12
   batch_size: 8
   log_every: 5
   image_every: 50
