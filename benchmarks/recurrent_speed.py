@@ -48,11 +48,10 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_depth_net import count_gflops, machine_description  # noqa: E402  (sibling script)
-from depthstream.config import ModelConfig, load_config  # noqa: E402
-from depthstream.inference.streaming import Streamer  # noqa: E402
-from depthstream.models.depth_net import (  # noqa: E402
+from depthstream.config import ModelConfig, load_config
+from depthstream.inference.speed import count_gflops, machine_description, synchronize
+from depthstream.inference.streaming import Streamer
+from depthstream.models.depth_net import (
     INFERENCE_MODES,
     InferenceRunner,
     build_depth_net,
@@ -103,9 +102,6 @@ class Item:
     cpu_times: list[float] = field(default_factory=list)
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def time_round_robin(items: list[Item], rounds: int, warmup: int, device: torch.device) -> None:
@@ -118,10 +114,10 @@ def time_round_robin(items: list[Item], rounds: int, warmup: int, device: torch.
     """
     for r in range(warmup + rounds):
         for item in items:
-            _sync(device)
+            synchronize(device)
             cpu0, start = time.process_time(), time.perf_counter()
             item.run()
-            _sync(device)
+            synchronize(device)
             wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
             if r >= warmup:
                 item.times.append(wall * 1e3)
