@@ -115,3 +115,31 @@ def test_bad_input_is_one_sentence(argv, words, capsys):
     err = capsys.readouterr().err.strip()
     assert words in err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_reconstruct_with_ground_truth_depth_and_poses(tmp_path):
+    import trimesh
+
+    from depthstream.evaluation import read_tum
+
+    data = tmp_path / "scared"
+    run_cli("synth", "--scene", "endoscopy", "--out", data, "--sequences", 1, "--frames", 4, "--height", 64, "--width", 96)
+    out, _ = run_cli("reconstruct", "--data", data, "--format", "scared", "--gt-depth", "--gt-pose", "--out", tmp_path / "recon")
+    assert "mesh.ply" in out
+    mesh = trimesh.load(tmp_path / "recon" / "mesh.ply")
+    assert len(mesh.faces) > 100
+    timestamps, poses = read_tum(tmp_path / "recon" / "trajectory.txt")
+    assert len(timestamps) == 4 and np.allclose(poses[0], np.eye(4), atol=1e-6)
+    # the fused surface lies on the ground-truth points (back-projected GT depth), within 2 voxels
+    from scipy.spatial import cKDTree
+
+    voxel = float(out.split("voxel ")[1].split(")")[0])
+    points = trimesh.load(tmp_path / "recon" / "points.ply").vertices
+    distances, _ = cKDTree(points).query(mesh.vertices)
+    # (far walls are sampled sparsely at 64x96, so the tail measures pixel spacing, not the fusion)
+    assert np.median(distances) < voxel and np.percentile(distances, 75) < 2 * voxel
+
+
+def test_reconstruct_needs_a_model_or_ground_truth(capsys):
+    assert main(["reconstruct", "--data", ".", "--gt-depth"]) == 2
+    assert "checkpoint is needed" in capsys.readouterr().err
