@@ -231,7 +231,7 @@ def _manual_online(checkpoint: Path, root: Path, reset_every_frame: bool) -> tup
     from depthstream.inference.streaming import Streamer
 
     predictor = DepthPredictor.from_checkpoint(checkpoint, device="cpu")
-    streamer = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device)
+    streamer = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device, runner=predictor.runner)
     layout = open_layout("kitti_raw", str(root), depth_source="proj_depth")
     entries = layout.split("test")
     scored = {(e.sequence, e.frame) for e in entries}

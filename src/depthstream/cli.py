@@ -184,7 +184,7 @@ def _evaluate(args: argparse.Namespace) -> None:
     elif args.online or predictor.stateful:
         from depthstream.inference.streaming import Streamer
 
-        streamer = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device)
+        streamer = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device, runner=predictor.runner)
         sequences = sorted({e.sequence for e in entries})
         frames: dict[str, set[int]] = {}
         for e in entries:

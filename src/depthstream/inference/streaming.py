@@ -68,10 +68,14 @@ class Streamer:
         model: nn.Module,
         device: torch.device | str | None = None,
         input_size: tuple[int, int] | None = None,
+        runner: Any = None,
     ):
         if device is not None:
             model = model.to(device)
         self.model = model.eval()
+        # what runs a frame: the model itself, or an optimised runner of it
+        # (depthstream.models.depth_net.optimize_for_inference), called like the model
+        self.runner = runner if runner is not None else self.model
         param = next(model.parameters(), None)
         self.device = (
             torch.device(device)
@@ -114,7 +118,7 @@ class Streamer:
                 image = F.interpolate(
                     image, size=size, mode="bilinear", align_corners=False, antialias=True
                 )
-            out = self.model(image, self.state)
+            out = self.runner(image, self.state)
             self.state = out["state"]
             depth = out["depth"]
             if depth.shape[-2:] != (height, width):
