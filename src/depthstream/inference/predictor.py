@@ -281,13 +281,14 @@ def predict_path(
         from tqdm.auto import tqdm
 
         frames = tqdm(frames, desc="predict", unit="frame", leave=False)
-    state = None
+    step = predictor.predict
+    if predictor.stateful:
+        from depthstream.inference.streaming import Streamer
+
+        step = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device, runner=predictor.runner).step
     video_frames: list[np.ndarray] = []
     for name, rgb in frames:
-        if predictor.stateful:
-            depth, state = predictor.predict(rgb, state=state, return_state=True)
-        else:
-            depth = predictor.predict(rgb)
+        depth = step(rgb)
         colour = colorize_depth(depth)
         if is_video:
             video_frames.append(side_by_side([rgb, colour]))
