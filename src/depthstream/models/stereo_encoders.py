@@ -161,6 +161,22 @@ def _select_levels(
     if layer1_strided:
         return [stem, pooled, stages[0], stages[1], stages[3]]
     return [stem, *stages]
+def _pyramid_channels(layer1_strided: bool) -> list[int]:
+    """Channels of the five returned levels (see :func:`_select_levels`)."""
+    return [64, 64, 256, 512, 2048] if layer1_strided else [64, 256, 512, 1024, 2048]
+
+
+def _run_stages(encoder: nn.Module, stem: Tensor) -> list[Tensor]:
+    """Max-pool, the four ResNet stages (ASPP after stage 1 when the encoder has one), and
+    the five pyramid levels; shared by both ResNet-50 encoders."""
+    pooled = encoder.maxpool(stem)
+    f1 = encoder.layer1(pooled)
+    f2 = encoder.layer2(f1 if encoder.aspp is None else encoder.aspp(f1))
+    f3 = encoder.layer3(f2)
+    f4 = encoder.layer4(f3)
+    return _select_levels(stem, pooled, (f1, f2, f3, f4), encoder._layer1_strided)
+
+
 
 
 class DilatedResnet50Encoder(ResnetEncoder):
@@ -213,9 +229,7 @@ class DilatedResnet50Encoder(ResnetEncoder):
         self.aspp_after = aspp_after
         self._layer1_strided = stage_strides[0] == 2
         self.strides = _pyramid_strides(stage_strides)
-        self.num_ch_enc = (
-            [64, 64, 256, 512, 2048] if self._layer1_strided else [64, 256, 512, 1024, 2048]
-        )
+        self.num_ch_enc = _pyramid_channels(self._layer1_strided)
 
     def forward(self, images: Tensor) -> list[Tensor]:
         """Five feature maps of ``images`` ``(B, 3N, H, W)`` in [0, 1], finest first.
@@ -225,12 +239,7 @@ class DilatedResnet50Encoder(ResnetEncoder):
         """
         x = (images - self.mean) / self.std
         stem = self.relu(self.bn1(self.conv1(x)))
-        pooled = self.maxpool(stem)
-        f1 = self.layer1(pooled)
-        f2 = self.layer2(f1 if self.aspp is None else self.aspp(f1))
-        f3 = self.layer3(f2)
-        f4 = self.layer4(f3)
-        return _select_levels(stem, pooled, (f1, f2, f3, f4), self._layer1_strided)
+        return _run_stages(self, stem)
 
 
 class GodardBottleneck(nn.Module):
@@ -342,9 +351,7 @@ class GodardResnet50Encoder(nn.Module):
         self.aspp_after = aspp_after
         self._layer1_strided = stage_strides[0] == 2
         self.strides = _pyramid_strides(stage_strides)
-        self.num_ch_enc = (
-            [64, 64, 256, 512, 2048] if self._layer1_strided else [64, 256, 512, 1024, 2048]
-        )
+        self.num_ch_enc = _pyramid_channels(self._layer1_strided)
 
     def forward(self, images: Tensor) -> list[Tensor]:
         """Five feature maps of ``images`` ``(B, 3N, H, W)`` in [0, 1] (not normalised), finest first.
@@ -353,12 +360,7 @@ class GodardResnet50Encoder(nn.Module):
             ``[(B, num_ch_enc[i], H / strides[i], W / strides[i])]``.
         """
         stem = self.elu(self.conv1(images))
-        pooled = self.maxpool(stem)
-        f1 = self.layer1(pooled)
-        f2 = self.layer2(f1 if self.aspp is None else self.aspp(f1))
-        f3 = self.layer3(f2)
-        f4 = self.layer4(f3)
-        return _select_levels(stem, pooled, (f1, f2, f3, f4), self._layer1_strided)
+        return _run_stages(self, stem)
 
 
 @register_encoder("resnet50_os")
