@@ -190,33 +190,12 @@ class EndoDecoder(DepthDecoder):
             )
         self.heads = nn.ModuleList(heads)
 
-    def forward(self, features: list[Tensor]) -> list[Tensor]:
-        """Head outputs at every level from a five-level pyramid ``features`` (finest first).
-
-        The trunk is :class:`DepthDecoder`'s (its modules and upsampling); only the head
-        activation differs, which ``DepthDecoder.forward`` fixes to a sigmoid.
-
-        Returns:
-            ``num_scales`` tensors ``(B, num_output_channels, H / 2^s, W / 2^s)`` (``H / 2`` is
-            the size of ``features[0]``), finest first, after ``activation``.
-        """
+    def _head(self, s: int, x: Tensor) -> Tensor:
+        """Head of level ``s`` followed by ``activation`` (the trunk is :class:`DepthDecoder`'s;
+        the sigmoid head keeps its fp32 handling under autocast)."""
         if self.activation == "sigmoid":
-            return super().forward(features)
-        if len(features) != 5:
-            raise ValueError(f"the decoder needs five feature levels, got {len(features)}.")
-        act = _ACTIVATIONS[self.activation]
-        outputs: list[Tensor] = [features[0]] * self.num_scales
-        x = features[-1]
-        for i in range(4, -1, -1):
-            x = self.upconv0[i](x)
-            skip = features[i - 1] if i > 0 else None
-            x = self._upsample(x, skip.shape[-2:] if skip is not None else None)
-            if skip is not None:
-                x = torch.cat([x, skip], 1)
-            x = self.upconv1[i](x)
-            if i < self.num_scales:
-                outputs[i] = act(self.heads[i](x))
-        return outputs
+            return super()._head(s, x)
+        return _ACTIVATIONS[self.activation](self.heads[s](x))
 
 
 @register_encoder("endo_resnet18")
