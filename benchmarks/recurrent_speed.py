@@ -29,7 +29,6 @@ Usage::
     python benchmarks/recurrent_speed.py --threads 2 --repeats 30
     python benchmarks/recurrent_speed.py --extra                # + the 512-channel attention rows
     python benchmarks/recurrent_speed.py --mode fp32            # fp32 channels_last (eager: plain fp32)
-    python benchmarks/recurrent_speed.py --bf16-weights         # bf16 with weights cast once (proposal)
     python benchmarks/recurrent_speed.py --device cuda --threads 0
 """
 
@@ -135,23 +134,6 @@ def _autocast(runner: InferenceRunner) -> contextlib.AbstractContextManager:
     return torch.autocast(runner.device.type, dtype=runner.dtype)
 
 
-def cast_weights_bf16(runner: InferenceRunner) -> None:
-    """Proposed for ``optimize_for_inference``'s bf16 mode: keep the weights in bf16 once.
-
-    Under bf16 autocast every convolution casts its fp32 weight to bf16 at every frame; at
-    batch 1 the recurrent block is weight-bound (8.8 M parameters for 2.1 GFLOPs), so that
-    cast is a third of its time. This casts the model to bf16 in place, except the
-    sigmoid heads (run in fp32 by the decoder) and the learnt initial state.
-    """
-    if runner.dtype != torch.bfloat16:
-        raise ValueError("--bf16-weights needs the bf16 inference mode (--mode bf16, or auto on a bf16 CPU).")
-    model = runner.model
-    model.to(torch.bfloat16)
-    model.decoder.heads.float()
-    if getattr(model.bottleneck, "initial_states", None) is not None:
-        model.bottleneck.initial_states.float()
-
-
 def runner_step(runner: InferenceRunner, image: Tensor) -> Callable[[], object]:
     """One frame through the inference path, carrying the state (what ``DepthPredictor.predict`` runs)."""
     holder: dict[str, object] = {"state": None}
@@ -203,7 +185,6 @@ def _gflops(model: nn.Module, image: Tensor) -> float:
 
 def measure(
     height: int, width: int, rounds: int, warmup: int, device: torch.device, mode: str, extra: bool,
-    bf16_weights: bool = False,
 ) -> tuple[list[tuple[str, float, Item]], list[tuple[str, Item, Item, Item]], str]:
     """Build every row, time them round-robin; returns (rows, streaming-check rows, resolved mode)."""
     specs: list[tuple[str, ModelConfig]] = [(row, row_model_config(row)) for row in ROWS]
@@ -225,9 +206,6 @@ def measure(
         gflops = _gflops(model, image)
         runner = optimize_for_inference(model, mode)
         resolved = runner.mode
-        if bf16_weights:
-            cast_weights_bf16(runner)
-            resolved = f"{runner.mode} + bf16 weights"
         step = Item(f"{name}: step", runner_step(runner, image), [])
         items.append(step)
         rows.append((name, gflops, step))
@@ -293,8 +271,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mode", default="auto", choices=INFERENCE_MODES,
                         help="inference path (optimize_for_inference): auto is the project default")
     parser.add_argument("--extra", action="store_true", help="also time attention with 512 channels per layer")
-    parser.add_argument("--bf16-weights", action="store_true",
-                        help="bf16 mode with the weights stored in bf16 once (a proposed change; see cast_weights_bf16)")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     threads = [int(t) for t in args.threads.split(",") if t.strip()]
@@ -304,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
             torch.set_num_threads(n)
         t0 = time.perf_counter()
         rows, checks, mode = measure(args.height, args.width, args.repeats, args.warmup, device,
-                                     args.mode, args.extra, args.bf16_weights)
+                                     args.mode, args.extra)
         print(f"\n## {args.height}x{args.width}, batch 1, device {device}, inference mode {mode!r} "
               f"(--mode {args.mode}), {args.repeats} rounds after {args.warmup} warm-up")
         print(machine_description(device))

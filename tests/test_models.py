@@ -16,6 +16,7 @@ from depthstream.models import (
     DepthNet,
     ResnetEncoder,
     build_depth_net,
+    cast_weights_for_autocast,
     disp_to_depth,
     imagenet_weights_path,
     optimize_for_inference,
@@ -360,3 +361,26 @@ def test_optimize_for_inference_keeps_depth():
         optimize_for_inference(net, mode="warp-speed")
     with pytest.raises(ValueError, match="fp16.*CUDA"):
         optimize_for_inference(net, mode="fp16")
+
+
+def test_weights_cast_once_compute_what_autocast_computes():
+    """bf16 weights stored once give autocast's own result; the original stays fp32, the heads fp32."""
+    args = {"cell": "convgru", "num_layers": 2, "hidden_channels": 32, "modification": "attention",
+            "learnable_h0": True}
+    net = build_depth_net(ModelConfig(bottleneck="recurrent", bottleneck_args=args)).eval()
+    fast = cast_weights_for_autocast(net, torch.bfloat16)
+    assert all(p.dtype == torch.float32 for p in net.parameters())  # the original is untouched
+    assert fast.encoder.conv1.weight.dtype == torch.bfloat16
+    assert all(p.dtype == torch.float32 for p in fast.decoder.heads.parameters())
+    assert all(p.dtype == torch.float32 for p in fast.bottleneck.initial_states.parameters())
+    frames = torch.rand(3, 1, 3, H, W)
+    state_ref = state_fast = None
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        for x in frames:  # three frames: the attention's past states are carried too
+            ref = net(x, state_ref)
+            got = fast(x, state_fast)
+            state_ref, state_fast = ref["state"], got["state"]
+            # the same rounded weights: equal up to the order of float additions
+            assert torch.allclose(got["depth"], ref["depth"], rtol=1e-3, atol=0)
+    runner = optimize_for_inference(net, mode="bf16")
+    assert runner.model is not net and next(runner.model.parameters()).requires_grad is False

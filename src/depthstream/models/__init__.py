@@ -10,6 +10,7 @@ from depthstream.models.depth_net import (
     DepthNet,
     InferenceRunner,
     build_depth_net,
+    cast_weights_for_autocast,
     disp_to_depth,
     optimize_for_inference,
 )
@@ -23,6 +24,7 @@ __all__ = [
     "InferenceRunner",
     "ResnetEncoder",
     "build_depth_net",
+    "cast_weights_for_autocast",
     "disp_to_depth",
     "imagenet_weights_path",
     "optimize_for_inference",

@@ -9,6 +9,7 @@ architecture", 0.1–100 m; monodepth2's ``disp_to_depth``).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from pathlib import Path
 from typing import Any
@@ -235,6 +236,32 @@ def _device_of(model: nn.Module) -> torch.device:
     return param.device if param is not None else torch.device("cpu")
 
 
+_LOW_PRECISION_LAYERS = (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)
+
+
+def cast_weights_for_autocast(model: DepthNet, dtype: torch.dtype) -> DepthNet:
+    """A frozen copy of ``model`` whose convolution and linear weights are stored in ``dtype``.
+
+    Under bf16/fp16 autocast every convolution casts its fp32 weight at every call (the
+    cast cache lives only as long as one autocast region); at batch 1 that is a
+    weight-bound third of a recurrent block's time. Casting once keeps autocast's
+    arithmetic exactly (the same rounded weights) without the per-frame copies. Left in
+    fp32: the decoder's sigmoid heads (they run with autocast disabled), normalisation
+    layers and every other parameter (e.g. a learnt initial state).
+
+    Args:
+        model: the network; it is not modified.
+        dtype: ``torch.bfloat16`` or ``torch.float16``.
+    """
+    fast = copy.deepcopy(model).requires_grad_(False)
+    heads = getattr(getattr(fast, "decoder", None), "heads", None)
+    keep = {id(m) for m in heads.modules()} if isinstance(heads, nn.Module) else set()
+    for module in fast.modules():
+        if isinstance(module, _LOW_PRECISION_LAYERS) and id(module) not in keep:
+            module.to(dtype)
+    return fast
+
+
 class InferenceRunner:
     """A :class:`DepthNet` prepared for inference; call it like the model.
 
@@ -242,6 +269,8 @@ class InferenceRunner:
     :meth:`DepthNet.forward`) under ``torch.inference_mode``, with the image moved to the
     model's device in ``channels_last``, inside the autocast context of :attr:`mode`.
     Outputs are fp32 (the heads and the depth mapping run in fp32 under autocast).
+    :attr:`model` is the module that runs: for bf16/fp16 a snapshot of the weights taken
+    by :func:`cast_weights_for_autocast` (train the original, then prepare it again).
     """
 
     def __init__(self, model: DepthNet, mode: str, dtype: torch.dtype | None, channels_last: bool):
@@ -274,8 +303,9 @@ def optimize_for_inference(model: DepthNet, mode: str = "auto") -> InferenceRunn
 
     * ``"eager"``: inference_mode, fp32, default memory format (the reference).
     * ``"fp32"``: inference_mode + channels_last.
-    * ``"bf16"``: + bf16 autocast (CPU with AVX512-BF16/AMX, or CUDA).
-    * ``"fp16"``: + fp16 autocast (CUDA only).
+    * ``"bf16"``: + bf16 autocast (CPU with AVX512-BF16/AMX, or CUDA), the convolution
+      weights cast to bf16 once (:func:`cast_weights_for_autocast`).
+    * ``"fp16"``: + fp16 autocast (CUDA only), weights cast once likewise.
     * ``"auto"``: CUDA → ``fp16``; CPU with native bf16 → ``bf16``; otherwise ``fp32``.
 
     Measured with ``python benchmarks/bench_depth_net.py --threads 1 --repeats 9`` (ResNet-18
@@ -324,4 +354,6 @@ def optimize_for_inference(model: DepthNet, mode: str = "auto") -> InferenceRunn
         return InferenceRunner(model, mode, None, channels_last=False)
     model.to(memory_format=torch.channels_last)
     dtype = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}[mode]
+    if dtype is not None:
+        model = cast_weights_for_autocast(model, dtype)
     return InferenceRunner(model, mode, dtype, channels_last=True)
