@@ -1023,12 +1023,13 @@ class DrivingScene:
         else:
             colour = albedo
         # sky: a gradient with the elevation of the ray, where nothing is hit
-        sky_rows = int((fhit < 1).any(dim=1).nonzero().max()) + 1 if bool((fhit < 1).any()) else 0
+        missed = (~vis["hit"]).any(dim=1)  # (H,) rows with sky
+        sky_rows = int(missed.nonzero().max()) + 1 if bool(missed.any()) else 0
         if sky_rows:
             elev = (-yn[:sky_rows] * inv_dnorm[:sky_rows]).clamp(min=1e-6, max=1.0)
             w_sky = torch.exp(0.6 * torch.log(elev))
             sky = torch.lerp(_HAZE.to(dev).view(3, 1, 1), _ZENITH.to(dev).view(3, 1, 1), w_sky)
             colour[:, :sky_rows] = torch.lerp(sky, colour[:, :sky_rows], fhit[:sky_rows])
-        rgb = colour.clamp_(0.0, 1.0).permute(1, 2, 0).contiguous()
+        rgb = colour.clamp_(0.0, 1.0).permute(1, 2, 0)  # a view: callers convert (to uint8) first
         moving = (attr[10] * fhit) > 0
         return {"rgb": rgb, "depth": tt, "moving": moving}

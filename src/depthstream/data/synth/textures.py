@@ -188,10 +188,28 @@ class TextureAtlas:
         self.image = (
             atlas.unsqueeze(0).to(self.device).contiguous(memory_format=torch.channels_last)
         )
+        self._tables: dict = {}  # _level_tables per (device, dtype)
         # sample() computes the block offsets in closed form
         assert all(
             x == 2 * size + 1 - 2 * size / 2**lv + 2 * lv for lv, x in enumerate(self._x_offsets)
         )
+
+    def _level_tables(self, device: torch.device, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
+        """Per mip level ``l``: the normalised grid x of its column block's first texel and
+        the texel → grid scales along x and y (level ``l`` is ``2^-l`` times smaller).
+
+        Column block ``l`` starts at ``sum_{j<l} (S / 2^j + 2) = 2 S (1 - 2^-l) + 2 l``; a
+        grid coordinate is ``g = 2 x / size - 1`` with ``x = offset + 1 + texel coordinate``."""
+        key = (device, dtype)
+        tables = self._tables.get(key)
+        if tables is None:
+            S, cx, cy = float(self.size), 2.0 / self.width, 2.0 / self.height
+            level = torch.arange(self.levels, dtype=torch.float64)
+            scale = torch.exp2(-level)
+            bx = ((2.0 * S + 1.0) * cx - 1.0) - (2.0 * S * cx) * scale + (2.0 * cx) * level
+            tables = tuple(t.to(device, dtype) for t in (bx, scale * cx, scale * cy))
+            self._tables[key] = tables
+        return tables
 
     def sample(
         self, tex_id: Tensor, u: Tensor, v: Tensor, lod: Tensor, channels_first: bool = False
@@ -214,20 +232,18 @@ class TextureAtlas:
         lod = lod.clamp(0.0, self.levels - 1.0)
         l0 = lod.floor()
         w1 = lod - l0
-        level = torch.stack([l0, (l0 + 1.0).clamp_(max=self.levels - 1.0)])  # (2, N)
-        scale = torch.exp2(-level)
+        # the two levels' constants from small tables (see _level_tables), one gather each
+        level = l0.to(torch.int32)
+        level = torch.stack([level, (level + 1).clamp_(max=self.levels - 1)]).view(-1)  # (2N,)
+        bx, sx, sy = (t.index_select(0, level).view(2, n) for t in self._level_tables(u.device, u.dtype))
         # wrap once at level 0 (u mod S), then scale: (u mod S) / 2^l = (u / 2^l) mod (S / 2^l)
         um = (u - S * torch.floor(u * (1.0 / S))).unsqueeze(0)
         vm = (v - S * torch.floor(v * (1.0 / S))).unsqueeze(0)
-        # column block of level l starts at sum_{j<l} (S / 2^j + 2) = 2 S (1 - 2^-l) + 2 l;
-        # normalised grid coordinate g = 2 x / width - 1 with x = offset + 1 + texel coordinate
-        cx = 2.0 / self.width
-        bx = (((2.0 * S + 1.0) * cx - 1.0) - (2.0 * S * cx) * scale).add_(level, alpha=2.0 * cx)
         cy = 2.0 / self.height
         by = (tex_id.to(u.dtype) * ((S + 2.0) * cy) + (cy - 1.0)).unsqueeze(0)
         grid = torch.empty(1, 2, n, 2, device=u.device, dtype=u.dtype)
-        torch.addcmul(bx, um, scale * cx, out=grid[0, :, :, 0])
-        torch.addcmul(by, vm, scale * cy, out=grid[0, :, :, 1])
+        torch.addcmul(bx, um, sx, out=grid[0, :, :, 0])
+        torch.addcmul(by, vm, sy, out=grid[0, :, :, 1])
         out = torch.nn.functional.grid_sample(
             self.image, grid, mode="bilinear", padding_mode="border", align_corners=False
         )
