@@ -13,6 +13,7 @@ from depthstream.geometry import (
     pose_from_euler,
     project,
     relative_pose,
+    reproject_pixels,
     scale_intrinsics,
     warp_by_depth_pose,
     warp_by_disparity,
@@ -113,3 +114,26 @@ def test_pose_inverse_and_axis_angle():
     assert torch.allclose(T2[0, :3, :3] @ torch.tensor([1.0, 0, 0]), torch.tensor([0.0, 1, 0]), atol=1e-6)
     T3 = pose_from_axis_angle(aa, torch.tensor([[1.0, 0, 0]]), invert=True)
     assert torch.allclose(T3, invert_transform(pose_from_axis_angle(aa, torch.tensor([[1.0, 0, 0]]))))
+
+
+def test_geometry_and_photometric_error_run_in_float32_under_autocast():
+    """Under bf16 autocast (train.amp) the warp keeps float32 pixel coordinates: bf16 would
+    place u ≈ 600 only to ±2 px. Same numbers as outside autocast, float32 outputs."""
+    from depthstream.losses.photometric import photometric_error
+
+    g = torch.Generator().manual_seed(0)
+    h, w = 24, 640
+    K = torch.tensor([[[720.0, 0.0, 320.0], [0.0, 720.0, 12.0], [0.0, 0.0, 1.0]]])
+    depth = (5.0 + 20.0 * torch.rand(1, 1, h, w, generator=g)).bfloat16()  # as a bf16 network would give
+    T = pose_from_euler(torch.tensor([[0.01, -0.02, 0.005]]).bfloat16(), torch.tensor([[0.3, 0.0, 1.0]]).bfloat16())
+    source = torch.rand(1, 3, h, w, generator=g)
+    ref_pixels, ref_z = reproject_pixels(depth.float(), T.float(), K)
+    ref_warp, _ = warp_by_depth_pose(source, depth.float(), T.float(), K)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        pixels, z = reproject_pixels(depth, T, K)
+        warped, _ = warp_by_depth_pose(source, depth, T, K)
+        error = photometric_error(warped, source)
+    assert pixels.dtype == torch.float32 and warped.dtype == torch.float32
+    assert torch.allclose(pixels, ref_pixels, atol=1e-3) and torch.allclose(z, ref_z)
+    assert torch.allclose(warped, ref_warp, atol=1e-5)
+    assert torch.allclose(error, photometric_error(ref_warp, source), atol=1e-5)

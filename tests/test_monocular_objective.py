@@ -3,13 +3,18 @@ the endoscopic evaluations, on a textured plane seen by three cameras (64x64).""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
+import os
+import socket
 
 import numpy as np
 import pytest
 import torch
+import torch.multiprocessing as mp
 from torch import nn
+from torch.utils.data import Dataset
 
 from depthstream.config import from_dict, to_dict
 from depthstream.data.formats.base import SplitEntry
@@ -33,7 +38,7 @@ from depthstream.training.monocular import (
     MonocularObjective,
     pose_source_target,
 )
-from depthstream.training.trainer import build_optimizer, train_step
+from depthstream.training.trainer import build_optimizer, fit, train_step
 
 H = W = 64
 KMAT = torch.tensor([[48.0, 0.0, 31.5], [0.0, 48.0, 31.5], [0.0, 0.0, 1.0]])
@@ -245,6 +250,72 @@ def test_stage_one_trains_only_the_correspondence_net_and_stage_two_leaves_it(ba
     assert any(k.startswith("pose_net.") for k in changed)
     assert any(k.startswith("appearance_net.") for k in changed)
     assert _changed(m1, model)
+
+
+def test_endoscopic_step_under_bf16_autocast_matches_fp32(batch1):
+    """AMP: stage 1 runs in fp32 whatever the autocast (same loss to the bit), stage 2's loss
+    under bf16 autocast stays within bf16 rounding of the fp32 one and is finite."""
+    results = {}
+    for amp in (None, torch.bfloat16):
+        cfg, model, objective = _endo()
+        model.train(), objective.train()
+        optimizer = build_optimizer(list(model.parameters()) + list(objective.parameters()), cfg.optim)
+        losses, _ = train_step(model, objective, batch1, optimizer, amp_dtype=amp)
+        results[amp] = {k: float(v) for k, v in losses.items()}
+    fp32, bf16 = results[None], results[torch.bfloat16]
+    assert bf16["correspondence/loss"] == fp32["correspondence/loss"]
+    assert math.isfinite(bf16["loss"])
+    assert bf16["loss"] == pytest.approx(fp32["loss"], rel=0.05)
+
+
+class _PlaneSamples(Dataset):
+    """The two samples of :func:`_batch` (different camera motions) as a dataset."""
+
+    def __init__(self):
+        self.batch = _batch(2)
+
+    def __len__(self):
+        return 2
+
+    def __getitem__(self, i):
+        return {k: v[i] for k, v in self.batch.items()}
+
+
+def _endoscopic_ddp_worker(rank: int, world: int, port: int, out_dir: str) -> None:
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank),
+                      WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    cfg, model, objective = _endo()
+    train = dataclasses.replace(cfg.train, out_dir=out_dir, epochs=1, batch_size=1, max_steps_per_epoch=1,
+                                progress=False, seed=3)
+    fit(dataclasses.replace(cfg, train=train), model, objective, _PlaneSamples())
+    torch.save({"model": dict(model.named_parameters()), "objective": dict(objective.named_parameters())},
+               os.path.join(out_dir, f"rank{rank}.pt"))
+    torch.distributed.destroy_process_group()
+
+
+def test_two_process_ddp_keeps_every_network_of_the_two_stage_step_in_sync(tmp_path):
+    """Under DDP each process sees another sample; after the step (stage 1 with its hand-averaged
+    flow gradients, stage 2 through the DDP wrappers) all four networks are equal on both ranks."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=_endoscopic_ddp_worker, args=(r, 2, port, str(tmp_path))) for r in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(timeout=300)
+        assert p.exitcode == 0
+    ranks = [torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2)]
+    _, model0, objective0 = _endo()  # the common initialisation
+    initial = {"model": dict(model0.named_parameters()), "objective": dict(objective0.named_parameters())}
+    for part in ("model", "objective"):
+        for name, value in ranks[0][part].items():
+            assert torch.equal(value, ranks[1][part][name]), f"{part}.{name} differs between the ranks"
+    changed = {n.split(".")[0] for n, v in ranks[0]["objective"].items() if not torch.equal(v, initial["objective"][n])}
+    assert {"correspondence_net", "pose_net", "appearance_net"} <= changed
+    assert any(not torch.equal(v, initial["model"][n]) for n, v in ranks[0]["model"].items())
 
 
 def test_flow_optimizer_state_round_trips_through_state_dict(batch1):

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from depthstream.geometry.precision import float32_geometry
+
 
 def scale_intrinsics(K: Tensor, scale_x: float, scale_y: float) -> Tensor:
     """Intrinsics of the same camera after resizing its image by ``(scale_x, scale_y)``.
@@ -52,6 +54,7 @@ def pixel_grid(height: int, width: int, device=None, dtype=torch.float32) -> Ten
     return torch.stack([u, v, ones], dim=0).reshape(3, -1)
 
 
+@float32_geometry
 def backproject(depth: Tensor, K: Tensor) -> Tensor:
     """Lift every pixel to a 3D point in the camera frame: ``X = depth · K⁻¹ (u, v, 1)ᵀ``.
 
@@ -68,6 +71,7 @@ def backproject(depth: Tensor, K: Tensor) -> Tensor:
     return rays * depth.reshape(b, 1, -1)
 
 
+@float32_geometry
 def transform_points(T: Tensor, points: Tensor) -> Tensor:
     """Apply homogeneous transforms to point sets.
 
@@ -81,6 +85,7 @@ def transform_points(T: Tensor, points: Tensor) -> Tensor:
     return T[:, :3, :3] @ points + T[:, :3, 3:4]
 
 
+@float32_geometry
 def project(points: Tensor, K: Tensor, eps: float = 1e-7) -> tuple[Tensor, Tensor]:
     """Project camera-frame points to pixels.
 

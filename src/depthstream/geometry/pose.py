@@ -10,6 +10,8 @@ import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from torch import Tensor
 
+from depthstream.geometry.precision import float32_geometry
+
 
 def make_transform(rotation: Tensor, translation: Tensor) -> Tensor:
     """Assemble ``(B, 4, 4)`` homogeneous transforms from ``(B, 3, 3)`` and ``(B, 3)``."""
@@ -29,6 +31,7 @@ def invert_transform(T: Tensor) -> Tensor:
     return make_transform(Rt, (-Rt @ t).squeeze(-1))
 
 
+@float32_geometry
 def pose_from_axis_angle(axis_angle: Tensor, translation: Tensor, invert: bool = False) -> Tensor:
     """SE(3) from a ``(B, 3)`` axis-angle rotation and a ``(B, 3)`` translation.
 
@@ -40,6 +43,7 @@ def pose_from_axis_angle(axis_angle: Tensor, translation: Tensor, invert: bool =
     return invert_transform(T) if invert else T
 
 
+@float32_geometry
 def euler_to_matrix(angles: Tensor) -> Tensor:
     """Rotation matrices ``R = R_x · R_y · R_z`` from ``(B, 3)`` Euler angles ``(rx, ry, rz)``."""
     rx, ry, rz = angles.unbind(-1)
@@ -70,6 +74,7 @@ def matrix_to_euler(R: Tensor) -> Tensor:
     return torch.stack([rx, ry, rz], dim=-1)
 
 
+@float32_geometry
 def pose_from_euler(angles: Tensor, translation: Tensor, invert: bool = False) -> Tensor:
     """SE(3) from ``(B, 3)`` Euler angles (see :func:`euler_to_matrix`) and a ``(B, 3)`` translation."""
     T = make_transform(euler_to_matrix(angles), translation)

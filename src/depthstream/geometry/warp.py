@@ -13,8 +13,10 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from depthstream.geometry.camera import backproject, pixel_grid, project, transform_points
+from depthstream.geometry.precision import float32_geometry
 
 
+@float32_geometry
 def sample_at_pixels(
     image: Tensor, pixels: Tensor, padding_mode: str = "border", mode: str = "bilinear"
 ) -> tuple[Tensor, Tensor]:
@@ -40,6 +42,7 @@ def sample_at_pixels(
     return sampled, inside.to(image.dtype)
 
 
+@float32_geometry
 def reproject_pixels(depth: Tensor, T_source_target: Tensor, K: Tensor, K_source: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Where each target pixel lands in the source camera.
 
@@ -59,6 +62,7 @@ def reproject_pixels(depth: Tensor, T_source_target: Tensor, K: Tensor, K_source
     return pixels.reshape(b, 2, h, w), z.reshape(b, 1, h, w)
 
 
+@float32_geometry
 def warp_by_depth_pose(
     source: Tensor,
     depth: Tensor,
@@ -88,6 +92,7 @@ def warp_by_depth_pose(
     return warped, inside * (z > 1e-3).to(inside.dtype)
 
 
+@float32_geometry
 def warp_by_disparity(source: Tensor, disparity: Tensor, padding_mode: str = "border") -> tuple[Tensor, Tensor]:
     """Resample ``source`` horizontally by a disparity map (rectified stereo).
 
@@ -109,6 +114,7 @@ def warp_by_disparity(source: Tensor, disparity: Tensor, padding_mode: str = "bo
     return sample_at_pixels(source, grid - shift, padding_mode=padding_mode)
 
 
+@float32_geometry
 def warp_by_flow(source: Tensor, flow: Tensor, padding_mode: str = "border") -> tuple[Tensor, Tensor]:
     """Resample ``source`` at ``p + flow(p)``: registration by an optical flow field.
 

@@ -11,7 +11,10 @@ from __future__ import annotations
 import torch.nn.functional as F
 from torch import Tensor
 
+from depthstream.geometry.precision import float32_geometry
 
+
+@float32_geometry
 def ssim_dissimilarity(x: Tensor, y: Tensor, c1: float = 0.01**2, c2: float = 0.03**2) -> Tensor:
     """Per-pixel ``(1 - SSIM(x, y)) / 2`` over 3×3 windows, in [0, 1].
 
@@ -33,6 +36,7 @@ def ssim_dissimilarity(x: Tensor, y: Tensor, c1: float = 0.01**2, c2: float = 0.
     return ((1 - numerator / denominator) / 2).clamp(0, 1)
 
 
+@float32_geometry
 def photometric_error(pred: Tensor, target: Tensor, alpha: float = 0.85) -> Tensor:
     """Per-pixel reprojection error ``α (1 - SSIM)/2 + (1 - α) |pred - target|``.
 

@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from depthstream.geometry import pixel_grid, warp_by_flow
+from depthstream.geometry.precision import float32_geometry
 from depthstream.models.endo_depth import EndoDecoder
 from depthstream.models.pose import pair_encoder
 
@@ -95,6 +96,7 @@ def register(source: Tensor, flow: Tensor) -> tuple[Tensor, Tensor]:
     return warp_by_flow(source, upsample_flow(flow, source.shape[-2:]))
 
 
+@float32_geometry
 def splat_counts(flow: Tensor) -> Tensor:
     """How much of the image lands on each pixel when every pixel moves by ``flow``.
 
