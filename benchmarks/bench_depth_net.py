@@ -14,7 +14,9 @@ Usage::
     python benchmarks/bench_depth_net.py --device cuda --variants eager,inference_cl,fp16,bf16,compile
 
 Variants: eager (plain fp32, no_grad), inference_cl (inference_mode + channels_last),
-bf16 (+ bf16 autocast), fp16 (+ fp16 autocast, CUDA), jit (torch.jit.trace + freeze,
+bf16_recast (+ bf16 autocast over the fp32 weights, which autocast casts at every call),
+bf16 (+ bf16 autocast with the weights cast once: optimize_for_inference's default path),
+fp16 (the same with fp16, CUDA), jit (torch.jit.trace + freeze,
 oneDNN fusion; CPU), compile (torch.compile), onnx (ONNX Runtime CPUExecutionProvider,
 CPU), train (images/s).
 """
@@ -35,9 +37,9 @@ from torch import Tensor, nn
 from depthstream.config import ModelConfig
 from depthstream.inference.speed import count_gflops, machine_description, time_ms, time_round_robin
 from depthstream.losses import supervised_depth_loss
-from depthstream.models import DepthNet, build_depth_net, disp_to_depth
+from depthstream.models import DepthNet, build_depth_net, cast_weights_for_autocast, disp_to_depth
 
-ALL_VARIANTS = ("eager", "inference_cl", "bf16", "fp16", "jit", "compile", "onnx", "train")
+ALL_VARIANTS = ("eager", "inference_cl", "bf16_recast", "bf16", "fp16", "jit", "compile", "onnx", "train")
 
 
 class DepthOnly(nn.Module):
@@ -63,10 +65,12 @@ def make_variant(name: str, net: DepthNet, image: Tensor) -> Callable[[], Tensor
         return run
     cl_net = net  # the caller passes its channels_last copy of the model for these variants
     cl_image = image.contiguous(memory_format=torch.channels_last)
-    if name in ("inference_cl", "bf16", "fp16"):
-        dtype = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(name)
+    if name in ("inference_cl", "bf16_recast", "bf16", "fp16"):
+        dtype = {"bf16": torch.bfloat16, "bf16_recast": torch.bfloat16, "fp16": torch.float16}.get(name)
         if name == "fp16" and device.type != "cuda":
             raise RuntimeError("fp16 autocast is a CUDA variant")
+        if name in ("bf16", "fp16"):  # the project's path: weights cast once (optimize_for_inference)
+            cl_net = cast_weights_for_autocast(cl_net, dtype)
 
         def run() -> Tensor:
             with torch.inference_mode():
@@ -164,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument(
         "--variants",
-        default="eager,inference_cl,bf16,jit,compile,onnx,train",
+        default="eager,inference_cl,bf16_recast,bf16,jit,compile,onnx,train",
         help=f"comma-separated subset of {','.join(ALL_VARIANTS)}",
     )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
