@@ -18,7 +18,8 @@ rate follows the paper's rule ``1e-4 x batch / 8`` and its schedule shape (const
 first 60 % of the epochs, then halved every 20 %). Rows that are the same experiment (Table
 D.1 = Table 1; D.3's 1-1-1-1 = D.2's output stride 32, 1-1-1-1; D.5's 1-1-1-1 = D.2's output
 stride 16, 1-1-1-1; Table 2 = those models, evaluated with flip post-processing) are trained
-once. Table 2's Cityscapes pretraining is not reproduced (no Cityscapes data here).
+once. Table 2's Cityscapes pretraining is not run here (one dataset budget on this CPU; the
+recipe with `--format cityscapes` is in docs/stereo.md).
 
 Columns: ``mem`` is ``torch.cuda.max_memory_allocated`` on a GPU; on the CPU the growth of
 the training process's peak resident set (``resource.getrusage(RUSAGE_SELF).ru_maxrss``,

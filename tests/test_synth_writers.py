@@ -23,7 +23,8 @@ import torch
 from PIL import Image
 
 from depthstream.data.formats import open_layout
-from depthstream.data.formats.base import SplitEntry
+from depthstream.data.formats.base import DataFormatError, SplitEntry
+from depthstream.data.formats.cityscapes import CityscapesLayout
 from depthstream.data.formats.kitti_raw import KittiRawLayout, read_kitti_calib
 from depthstream.data.formats.kitti_stereo2015 import KittiStereo2015Layout
 from depthstream.data.formats.scared import ScaredLayout
@@ -34,6 +35,7 @@ from depthstream.data.synth.writers import (
     holdout_splits,
     kitti_cam_to_cam,
     left_right_visible,
+    write_cityscapes,
     write_kitti_raw,
     write_kitti_stereo2015,
     write_scared,
@@ -437,6 +439,40 @@ def test_kitti_stereo2015_round_trip(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------
+# Cityscapes
+
+
+def test_cityscapes_round_trip(tmp_path):
+    scene = PlaneScene([Plane((0, 0, 1), 20.0), Plane((0, 0, 1), 8.0, bounds=(-1, 1, -1, 1))])
+    seq = make_sequence(frames=3, f=50.0, baseline=0.8, scene=scene, moving=False)
+    write_cityscapes(tmp_path, "train", "aachen", 4, seq)
+    write_cityscapes(tmp_path, "val", "lindau", 1, seq)
+    layout = open_layout("cityscapes", tmp_path)
+    assert isinstance(layout, CityscapesLayout)
+    assert layout.sequences() == ["train/aachen/aachen_000004", "val/lindau/lindau_000001"]
+    name = "train/aachen/aachen_000004"
+    assert layout.num_frames(name) == 3
+    assert layout.image_path(name, 2, "r").name == "aachen_000004_000002_rightImg8bit.png"
+    for f in range(3):
+        np.testing.assert_array_equal(layout.image(name, f, "l"), seq.rgb[f])
+        np.testing.assert_array_equal(layout.image(name, f, "r"), seq.rgb_right[f])
+    np.testing.assert_allclose(layout.intrinsics(name), seq.K, rtol=1e-12)
+    rig = layout.stereo(name)
+    assert rig.baseline == pytest.approx(0.8) and rig.T_right_left[0, 3] == pytest.approx(-0.8)
+    # Cityscapes' disparity encoding p = 256 d + 1 rounds d to 1/256 px; depth = fx B / d
+    true_disparity = 50.0 * 0.8 / seq.depth[1]
+    np.testing.assert_allclose(layout.disparity_map(name, 1), true_disparity, atol=0.5 / 256 + 1e-6)
+    np.testing.assert_allclose(layout.depth(name, 1), seq.depth[1], rtol=0.5 / 256 / true_disparity.min() + 1e-6)
+    assert layout.depth(name, 0, "r") is None and layout.pose(name, 0) is None
+    assert layout.split("val") == [SplitEntry("val/lindau/lindau_000001", f, "l") for f in range(3)]
+    (tmp_path / "camera" / "train" / "aachen" / "aachen_000004_000000_camera.json").write_text("{}")
+    with pytest.raises(DataFormatError, match="aachen_000004_000000_camera.json"):
+        CityscapesLayout(tmp_path).intrinsics(name)
+    with pytest.raises(DataFormatError, match="leftImg8bit_sequence"):
+        CityscapesLayout(tmp_path, images="sequence")
+
+
+# ----------------------------------------------------------------------------------------
 # SCARED
 
 
@@ -573,6 +609,28 @@ def test_synthesize_driving_writes_readable_kitti_and_stereo_trees(tmp_path, mon
         "000001",
     ]  # frame pairs (0, 1), (2, 3) of the test drive
     np.testing.assert_array_equal(stereo.image("000001", 1), layout.image(names[2], 3))
+
+
+def test_synthesize_cityscapes_trains_a_stereo_dataset(tmp_path, monkeypatch):
+    from depthstream.config import load_config
+    from depthstream.data.sequences import build_dataset
+
+    _fake_renderer(monkeypatch, [])
+    out = synthesize("driving", tmp_path / "c", 3, 4, 32, 64, seed=5, layout="cityscapes", progress=False)
+    layout = CityscapesLayout(out)
+    assert layout.sequences() == ["test/synthville/synthville_000003", "train/synthville/synthville_000001",
+                                  "val/synthville/synthville_000002"]
+    assert not (out / "2011_09_26").exists()  # Cityscapes instead of KITTI raw
+    cfg = load_config(None, [f"data.root={out}", "data.format=cityscapes", "data.stereo=true",
+                             "data.height=32", "data.width=64", "data.augment.enabled=false"])
+    train = build_dataset(cfg.data, "train", train=True)
+    assert len(train) == 2  # frames 1 and 2 of the training snippet (split file)
+    sample = train[0]
+    np.testing.assert_array_equal(
+        (sample["image_right"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8),
+        layout.image("train/synthville/synthville_000001", 1, "r"),
+    )
+    assert float(sample["baseline"]) == pytest.approx(layout.stereo("train/synthville/synthville_000001").baseline)
 
 
 def test_synthesize_endoscopy_writes_scared(tmp_path, monkeypatch):

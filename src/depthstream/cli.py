@@ -15,6 +15,7 @@ EPILOGS = {
     "synth": """examples:
   depthstream synth --scene driving --out data/kitti_synth --sequences 3 --frames 40 --height 192 --width 640
   depthstream synth --scene driving --out data/kitti_synth --stereo2015      # also a KITTI 2015 stereo tree
+  depthstream synth --scene driving --out data/cityscapes_synth --cityscapes # Cityscapes stereo snippets
   depthstream synth --scene endoscopy --out data/scared_synth --sequences 2 --frames 60 --height 256 --width 320""",
     "train": """examples:
   depthstream train --config configs/quickstart.yaml data.root=data/kitti_synth
@@ -67,6 +68,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="cpu, cuda or auto")
     p.add_argument("--stereo2015", action="store_true", help="driving: also write a KITTI stereo 2015 tree")
+    p.add_argument("--cityscapes", action="store_true",
+                   help="driving: write Cityscapes stereo snippets (leftImg8bit, rightImg8bit, camera, disparity) instead of KITTI raw")
     p.add_argument("--no-velodyne", action="store_true", help="driving: skip the simulated LiDAR scans")
 
     p = add("train", "Train a model from a YAML config with key=value overrides.")
@@ -77,7 +80,7 @@ def _parser() -> argparse.ArgumentParser:
     p = add("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.")
     p.add_argument("checkpoint")
     p.add_argument("--data", required=True, help="dataset root")
-    p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared"])
+    p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes"])
     p.add_argument("--split", default="test")
     p.add_argument("--split-dir", default=None, help="folder with <split>_files.txt (default: <data>/splits)")
     p.add_argument("--depth-source", default="proj_depth", choices=["proj_depth", "velodyne", "dense"])
@@ -141,10 +144,12 @@ def _synth(args: argparse.Namespace) -> None:
     for name in ("sequences", "frames", "height", "width"):
         if getattr(args, name) <= 0:
             raise ValueError(f"--{name} must be a positive number.")
+    if args.cityscapes and (args.stereo2015 or args.scene != "driving"):
+        raise ValueError("--cityscapes writes driving scenes only, and not together with --stereo2015.")
     root = synthesize(
         scene=args.scene, out=args.out, sequences=args.sequences, frames=args.frames,
         height=args.height, width=args.width, seed=args.seed, device=args.device,
-        layout="kitti_stereo2015" if args.stereo2015 else None, velodyne=not args.no_velodyne, progress=True,
+        layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=True,
     )
     print(f"wrote {args.scene} dataset to {root}")
 

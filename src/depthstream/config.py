@@ -47,7 +47,7 @@ class AugmentConfig:
 class DataConfig:
     """Where the frames are and how samples are cut from them."""
 
-    format: str = "kitti_raw"  # kitti_raw | kitti_stereo2015 | scared | video
+    format: str = "kitti_raw"  # kitti_raw | kitti_stereo2015 | scared | cityscapes | video
     root: str = ""
     split_dir: str = ""  # folder holding train_files.txt / val_files.txt / test_files.txt
     height: int = 192
@@ -162,7 +162,7 @@ class ExperimentConfig:
 
 
 _CHOICES: dict[str, tuple[str, ...]] = {
-    "data.format": ("kitti_raw", "kitti_stereo2015", "scared", "video"),
+    "data.format": ("kitti_raw", "kitti_stereo2015", "scared", "cityscapes", "video"),
     "data.depth_source": ("proj_depth", "velodyne", "dense"),
     "objective.name": ("supervised", "stereo", "monocular", "endoscopic"),
     "objective.depth_loss": ("l1", "berhu", "l2"),

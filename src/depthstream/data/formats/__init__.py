@@ -5,6 +5,7 @@
 * ``kitti_stereo2015``: :class:`~.kitti_stereo2015.KittiStereo2015Layout` (``subset``,
   ``disparity``, ``split_dir``);
 * ``scared``: :class:`~.scared.ScaredLayout` (``split_dir``);
+* ``cityscapes``: :class:`~.cityscapes.CityscapesLayout` (``images``, ``split_dir``);
 * ``video``: :class:`~.video.VideoLayout` (``intrinsics``, required; ``name``).
 
 This module also holds the few file helpers every reader shares (PIL image decoding,
@@ -25,7 +26,7 @@ from PIL import Image
 
 from depthstream.data.formats.base import DataFormatError, SequenceLayout, SplitEntry, StereoRig
 
-FORMATS = ("kitti_raw", "kitti_stereo2015", "scared", "video")
+FORMATS = ("kitti_raw", "kitti_stereo2015", "scared", "cityscapes", "video")
 
 _SIDES = {"l": "l", "r": "r", "2": "l", "3": "r"}
 _PIL_ERRORS = (OSError, SyntaxError, ValueError, Image.DecompressionBombError)
@@ -169,6 +170,7 @@ def open_layout(format: str, root: str | Path, **kwargs) -> SequenceLayout:
         "kitti_raw": KittiRawLayout,
         "kitti_stereo2015": KittiStereo2015Layout,
         "scared": ScaredLayout,
+        "cityscapes": CityscapesLayout,
         "video": VideoLayout,
     }[format]
     if kwargs.get("split_dir") in ("", None):
@@ -180,6 +182,7 @@ def open_layout(format: str, root: str | Path, **kwargs) -> SequenceLayout:
     return cls(root, **kwargs)
 
 
+from depthstream.data.formats.cityscapes import CityscapesLayout  # noqa: E402
 from depthstream.data.formats.kitti_raw import KittiRawLayout  # noqa: E402
 from depthstream.data.formats.kitti_stereo2015 import KittiStereo2015Layout  # noqa: E402
 from depthstream.data.formats.scared import ScaredLayout  # noqa: E402
@@ -187,6 +190,7 @@ from depthstream.data.formats.video import VideoLayout  # noqa: E402
 
 __all__ = [
     "FORMATS",
+    "CityscapesLayout",
     "DataFormatError",
     "KittiRawLayout",
     "KittiStereo2015Layout",

@@ -8,7 +8,10 @@
   ``velodyne=False``, and monodepth2-style split files in ``out/splits``. With
   ``layout="kitti_stereo2015"`` also a KITTI 2015 tree in ``out/kitti_stereo2015`` made from
   the *test* sequences only (consecutive frame pairs ``(0, 1), (2, 3), ...``, one image id
-  each), so stereo evaluation never sees training data.
+  each), so stereo evaluation never sees training data. ``layout="cityscapes"`` writes the
+  sequences as Cityscapes stereo snippets instead (``leftImg8bit`` / ``rightImg8bit`` /
+  ``camera`` / ``disparity`` under ``train``, ``val`` and ``test`` folders, city
+  ``synthville``; no LiDAR), for stereo pretraining as in the stereo paper's Table 2.
 * ``endoscopy`` -> AF-SfMLearner's SCARED tree under ``out`` (``dataset<i>/keyframe1``,
   images numbered from 1) and endovis-style split files (tab separated) in ``out/splits``.
 
@@ -28,6 +31,7 @@ from tqdm import tqdm
 from depthstream.data.synth.velodyne import simulate_velodyne
 from depthstream.data.synth.writers import (
     holdout_splits,
+    write_cityscapes,
     write_kitti_raw,
     write_kitti_stereo2015,
     write_scared,
@@ -35,7 +39,8 @@ from depthstream.data.synth.writers import (
 )
 
 SCENES = ("driving", "endoscopy")
-LAYOUTS = {"driving": ("kitti_raw", "kitti_stereo2015"), "endoscopy": ("scared",)}
+LAYOUTS = {"driving": ("kitti_raw", "kitti_stereo2015", "cityscapes"), "endoscopy": ("scared",)}
+CITYSCAPES_CITY = "synthville"  # the city folder of synthetic Cityscapes snippets
 KITTI_DATES = ("2011_09_26", "2011_09_28", "2011_09_29", "2011_09_30", "2011_10_03")
 
 
@@ -100,7 +105,11 @@ def synthesize(
         seq = render_sequence(
             scene, frames, height, width, render_seed, device=device, progress=False
         )
-        if scene == "driving":
+        if layout == "cityscapes":
+            folder = "test" if i == sequences - 1 else ("val" if sequences >= 3 and i == sequences - 2 else "train")
+            write_cityscapes(out, folder, CITYSCAPES_CITY, i + 1, seq)
+            names.append(f"{folder}/{CITYSCAPES_CITY}/{CITYSCAPES_CITY}_{i + 1:06d}")
+        elif scene == "driving":
             date = next((d for d, K in date_K if np.allclose(K, seq.K)), None)
             if date is None:
                 if len(date_K) == len(KITTI_DATES):

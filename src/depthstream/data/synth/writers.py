@@ -272,6 +272,38 @@ def write_kitti_stereo2015(
     )
 
 
+def write_cityscapes(root: str | Path, split: str, city: str, snippet: int, seq) -> Path:
+    """Write a stereo sequence as Cityscapes snippet ``<city>_<snippet:06d>`` of ``split``.
+
+    Frame ``f`` becomes ``leftImg8bit/<split>/<city>/<city>_<snippet>_<f:06d>_leftImg8bit.png``,
+    the right view, ``camera/...camera.json`` (``intrinsic`` fx, fy, u0, v0; ``extrinsic``
+    baseline and a zero mount) and ``disparity/...disparity.png`` (Cityscapes' encoding:
+    ``p = 256 d + 1``, 0 = invalid; ``d = fx · B / depth`` of the left view). Returns the
+    left city folder.
+    """
+    if seq.rgb_right is None or seq.baseline is None:
+        raise ValueError("write_cityscapes needs a stereo sequence (rgb_right, baseline).")
+    root = Path(root)
+    K, baseline = np.asarray(seq.K, dtype=np.float64), float(seq.baseline)
+    camera = {
+        "extrinsic": {"baseline": baseline, "pitch": 0.0, "roll": 0.0, "x": 0.0, "y": 0.0, "yaw": 0.0, "z": 0.0},
+        "intrinsic": {"fx": K[0, 0], "fy": K[1, 1], "u0": K[0, 2], "v0": K[1, 2]},
+    }
+    for frame in range(len(seq.rgb)):
+        stem = f"{city}_{snippet:06d}_{frame:06d}"
+        where = Path(split) / city
+        _write_png(root / "leftImg8bit" / where / f"{stem}_leftImg8bit.png", np.asarray(seq.rgb[frame], np.uint8))
+        _write_png(root / "rightImg8bit" / where / f"{stem}_rightImg8bit.png", np.asarray(seq.rgb_right[frame], np.uint8))
+        path = root / "camera" / where / f"{stem}_camera.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(camera, indent=2) + "\n")
+        disparity = disparity_from_depth(seq.depth[frame], float(K[0, 0]), baseline)
+        encoded = np.where(disparity > 0, np.round(disparity * 256.0) + 1.0, 0.0)
+        encoded[encoded > 65535] = 0
+        _write_png(root / "disparity" / where / f"{stem}_disparity.png", encoded.astype(np.uint16))
+    return root / "leftImg8bit" / split / city
+
+
 def _opencv_yaml(matrices: dict[str, np.ndarray]) -> str:
     """OpenCV ``FileStorage`` YAML text of named float64 matrices."""
     lines = ["%YAML:1.0", "---"]
