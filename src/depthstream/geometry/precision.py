@@ -19,9 +19,7 @@ from typing import Any, TypeVar
 import torch
 from torch import Tensor
 
-F = TypeVar("F", bound=Callable[..., Any])
-
-
+_Fn = TypeVar("_Fn", bound=Callable[..., Any])
 _HALF = (torch.float16, torch.bfloat16)
 
 
@@ -38,7 +36,7 @@ def _device_type(args: tuple, kwargs: dict) -> str | None:
     return None
 
 
-def float32_geometry(fn: F) -> F:
+def float32_geometry(fn: _Fn) -> _Fn:
     """Decorate ``fn`` to run in float32 with autocast off (see the module docstring).
 
     bf16/fp16 tensors among the positional and keyword arguments are cast to float32;

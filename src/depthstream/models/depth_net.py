@@ -323,6 +323,8 @@ def optimize_for_inference(model: DepthNet, mode: str = "auto") -> InferenceRunn
         torch.compile       -    711     0.67          6e-7             2e-8   (compile ~110 s cold)
         ONNX Runtime      141    694     0.66          1e-5             3e-6
 
+    (bf16 here is autocast over fp32 weights; casting the weights once, as this function
+    now does, measured 71.5 against 77.8 ms in one idle 2-thread run: README, Benchmarks.)
     16.0 GFLOPs/frame, 14.33 M parameters. bf16 autocast is the clear winner on AMX CPUs
     (3× in the quieter run) and its depth differs from fp32 by 0.015 % on average, far
     inside the 1 % abs_rel bound, because the sigmoid heads and ``1/(aσ+b)`` stay in fp32

@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from depthstream.data.synth.velodyne import simulate_velodyne
 from depthstream.data.synth.writers import (
+    holdout_roles,
     holdout_splits,
     write_cityscapes,
     write_kitti_raw,
@@ -106,7 +107,7 @@ def synthesize(
             scene, frames, height, width, render_seed, device=device, progress=False
         )
         if layout == "cityscapes":
-            folder = "test" if i == sequences - 1 else ("val" if sequences >= 3 and i == sequences - 2 else "train")
+            folder = holdout_roles(sequences)[i]  # Cityscapes' split folders hold the splits out
             write_cityscapes(out, folder, CITYSCAPES_CITY, i + 1, seq)
             names.append(f"{folder}/{CITYSCAPES_CITY}/{CITYSCAPES_CITY}_{i + 1:06d}")
         elif scene == "driving":

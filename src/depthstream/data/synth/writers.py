@@ -298,9 +298,9 @@ def write_cityscapes(root: str | Path, split: str, city: str, snippet: int, seq)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(camera, indent=2) + "\n")
         disparity = disparity_from_depth(seq.depth[frame], float(K[0, 0]), baseline)
-        encoded = np.where(disparity > 0, np.round(disparity * 256.0) + 1.0, 0.0)
-        encoded[encoded > 65535] = 0
-        _write_png(root / "disparity" / where / f"{stem}_disparity.png", encoded.astype(np.uint16))
+        # p = round(256 d) + 1 = round(256 (d + 1/256)); invalid stays 0
+        shifted = np.where(disparity > 0, disparity + 1.0 / 256.0, 0.0)
+        _write_png(root / "disparity" / where / f"{stem}_disparity.png", encode_png_uint16(shifted))
     return root / "leftImg8bit" / split / city
 
 
@@ -391,6 +391,12 @@ def write_scared(root: str | Path, dataset: int, keyframe: int, seq, first_numbe
     return folder
 
 
+def holdout_roles(n: int) -> list[str]:
+    """The split each of ``n`` sequences is held out for: the last ``"test"``, with three or
+    more the one before ``"val"``, the rest ``"train"`` (see :func:`holdout_splits`)."""
+    return ["test" if i == n - 1 else "val" if n >= 3 and i == n - 2 else "train" for i in range(n)]
+
+
 def holdout_splits(
     sequences: list[str], num_frames: list[int], sides: tuple[str, ...] = ("l",)
 ) -> dict[str, list[SplitEntry]]:
@@ -406,9 +412,10 @@ def holdout_splits(
             "holdout_splits needs one frame count per sequence, and at least one sequence."
         )
     n = len(sequences)
+    roles = holdout_roles(n)
     test = [n - 1]
-    val = [n - 2] if n >= 3 else test
-    train = list(range(n - 2)) if n >= 3 else ([0] if n == 2 else test)
+    val = [roles.index("val")] if "val" in roles else test
+    train = [i for i, role in enumerate(roles) if role == "train"] or test
 
     def entries(indices: list[int]) -> list[SplitEntry]:
         out = []
