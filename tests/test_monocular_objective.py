@@ -291,6 +291,7 @@ def _endoscopic_ddp_worker(rank: int, world: int, port: int, out_dir: str) -> No
     fit(dataclasses.replace(cfg, train=train), model, objective, _PlaneSamples())
     torch.save({"model": dict(model.named_parameters()), "objective": dict(objective.named_parameters())},
                os.path.join(out_dir, f"rank{rank}.pt"))
+    torch.distributed.barrier()  # rank 0 has saved its weights before either rank tears down
     torch.distributed.destroy_process_group()
 
 

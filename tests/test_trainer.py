@@ -115,6 +115,7 @@ def _ddp_worker(rank, world, port, out_dir):
     fit(cfg, model, Mse(), NoisyPairs(8))
     if rank == 0:
         torch.save(model.state_dict(), f"{out_dir}/final_weights.pt")
+    torch.distributed.barrier()  # rank 0 has saved its weights before either rank tears down
     torch.distributed.destroy_process_group()
 
 

@@ -400,6 +400,10 @@ def fit(
                 (run_dir / "metrics.json").write_text(json.dumps(state.history, indent=2))
         if ctx.is_main and not best_path.exists():
             save_checkpoint(checkpoint_payload(), best_path)
+        if ctx.world_size > 1:
+            # every rank leaves together: a rank that exits while rank 0 still writes its
+            # checkpoints tears gloo's connections down under it (an abort at exit)
+            dist.barrier()
     finally:
         if writer is not None:
             writer.close()
