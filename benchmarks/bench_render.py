@@ -12,7 +12,9 @@ The driving scene renders the left and right view and both depth maps per frame,
 endoscopy scene one view and its depth; on CPU, views render in up to two threads (see
 ``render_sequence``), so ``--threads 1`` measures one core and the default both. On a shared machine the best repeat is the
 least disturbed one, and the process CPU time per frame (all threads) tells how much work
-a frame is (on an idle machine, wall time ≈ CPU time / number of busy threads).
+a frame is (on an idle machine, wall time ≈ CPU time / number of busy threads). The steal
+column is the share of all CPU time the hypervisor gave to other guests during the repeats
+(``/proc/stat``): on a shared VM it lowers frames/s without being this process's work.
 """
 
 from __future__ import annotations
@@ -29,6 +31,19 @@ from depthstream.data.synth.renderer import render_model
 from depthstream.data.synth.scenes import build_scene
 
 CASES = [("driving", 192, 640), ("driving", 375, 1242), ("endoscopy", 256, 320)]
+
+
+def _cpu_ticks() -> tuple[int, int] | None:
+    """``(steal, total)`` jiffies of all CPUs from ``/proc/stat`` (Linux), else None.
+
+    Steal time is time the hypervisor gave this VM's virtual CPUs to someone else: on a
+    shared cloud machine it slows every wall-clock figure without showing in CPU time."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
 
 
 def bench(scene: str, height: int, width: int, frames: int, repeats: int, device: str) -> dict:
@@ -49,7 +64,14 @@ def bench(scene: str, height: int, width: int, frames: int, repeats: int, device
             torch.cuda.synchronize()
         return time.perf_counter() - start, time.process_time() - cpu
 
+    ticks0 = _cpu_ticks()
     runs = [run() for _ in range(repeats)]
+    ticks1 = _cpu_ticks()
+    steal = (
+        100.0 * (ticks1[0] - ticks0[0]) / max(1, ticks1[1] - ticks0[1])
+        if ticks0 and ticks1
+        else float("nan")
+    )
     times = [r[0] for r in runs]
     return {
         "scene": scene,
@@ -60,6 +82,7 @@ def bench(scene: str, height: int, width: int, frames: int, repeats: int, device
         "median_s": statistics.median(times),
         "best_s": min(times),
         "cpu_s": min(r[1] for r in runs),
+        "steal_pct": steal,
     }
 
 
@@ -94,16 +117,16 @@ def main() -> None:
     )
     print()
     print(
-        "| scene | resolution | views | frames | build s | seconds (median) | frames/s (median) | frames/s (best) | CPU ms/frame (best) |"
+        "| scene | resolution | views | frames | build s | seconds (median) | frames/s (median) | frames/s (best) | CPU ms/frame (best) | steal % |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for scene, h, w in CASES:
         if args.scenes and scene not in args.scenes:
             continue
         r = bench(scene, h, w, args.frames, args.repeats, args.device)
         print(
             f"| {r['scene']} | {r['size']} | {r['views']} | {r['frames']} | {r['build_s']:.2f} | {r['median_s']:.3f} "
-            f"| {r['frames'] / r['median_s']:.1f} | {r['frames'] / r['best_s']:.1f} | {1e3 * r['cpu_s'] / r['frames']:.0f} |"
+            f"| {r['frames'] / r['median_s']:.1f} | {r['frames'] / r['best_s']:.1f} | {1e3 * r['cpu_s'] / r['frames']:.0f} | {r['steal_pct']:.0f} |"
         )
     if hasattr(os, "getloadavg"):
         print(

@@ -839,7 +839,7 @@ class DrivingScene:
         gid = (
             (fext * (col[5] - ground_gid) + fell * (g_ell - ground_gid) + ground_gid)
             .round_()
-            .long()
+            .to(torch.int32)  # int32 indices gather faster
         )
         return {
             "t_hit": t * fhit,
@@ -862,7 +862,8 @@ class DrivingScene:
     @staticmethod
     def _argmin_slot(values: Tensor) -> tuple[Tensor, Tensor]:
         """``(min, argmin)`` over dim 0 of non-negative float32 ``(K, ...)`` values, the index
-        carried in the low mantissa bits (ties within ``2^bits`` ulp go to the lower index)."""
+        carried in the low mantissa bits (ties within ``2^bits`` ulp go to the lower index,
+        and the returned value is that entry's, so depth and surface id always agree)."""
         k = values.shape[0]
         if k == 1:
             return values[0], torch.zeros(values.shape[1:], dtype=torch.long, device=values.device)
@@ -873,7 +874,9 @@ class DrivingScene:
         )
         keys = (values.contiguous().view(torch.int32) & ~mask) | slots
         slot = (keys.amin(dim=0) & mask).long()
-        return values.amin(dim=0), slot
+        # the value at the chosen slot (a gather over one slice, not a second reduction over
+        # all K); it is the minimum up to those 2^bits ulp
+        return values.gather(0, slot.unsqueeze(0)).squeeze(0), slot
 
     @staticmethod
     def _circles(
@@ -978,7 +981,7 @@ class DrivingScene:
         mat = torch.lerp(attr[0], attr[1], fflat) + froad * float(
             MATERIALS["asphalt"] - MATERIALS["grass"]
         )
-        mat_i = mat.round().long().reshape(-1)
+        mat_i = mat.round().to(torch.int32).reshape(-1)
         cos_i = ((nx * hx + ny * yn + nz * hz) * -inv_dnorm).clamp_(min=0.03)  # incidence
         inv_texel = self.mat_inv_texel.index_select(0, mat_i).view(H, W)
         lod = torch.log2(footprint * inv_texel * torch.rsqrt(cos_i) + 1e-12)
@@ -990,15 +993,20 @@ class DrivingScene:
             channels_first=True,
         )
         albedo = albedo.view(3, H, W) * attr[2:5]
-        # windows on facades (box-filtered, so they do not alias), above 2.6 m and below the roof
+        # windows on facades (box-filtered, so they do not alias), above 2.6 m and below the
+        # roof. A camera below 2.6 m sees those heights only above its horizon (below it
+        # every hit has y >= oy > -2.6), so only those rows are evaluated then
         fp_wall = footprint / cos_i
-        win = filtered_pulse_train(col[3] * (1 / 3.0), 0.22, 0.78, fp_wall * (1 / 3.0))
-        win = win * filtered_pulse_train(py * (-1 / 3.2), 0.3, 0.78, footprint * (1 / 3.2))
-        storeys = (
-            (-2.6 - py).clamp(0.0, 1e-3) * (py - col[4] - 0.8).clamp(0.0, 1e-3)
-        ) * 1e6  # 1 inside, else 0
-        win = win * (fside * attr[8] * storeys)
-        albedo = torch.lerp(albedo, _GLASS.to(dev).view(3, 1, 1), win)
+        wr = hr if oy > -2.6 else H  # rows that can show a window
+        if wr > 0:
+            w_py, w_col = py[:wr], col[:, :wr]
+            win = filtered_pulse_train(w_col[3] * (1 / 3.0), 0.22, 0.78, fp_wall[:wr] * (1 / 3.0))
+            win = win * filtered_pulse_train(w_py * (-1 / 3.2), 0.3, 0.78, footprint[:wr] * (1 / 3.2))
+            storeys = (
+                (-2.6 - w_py).clamp(0.0, 1e-3) * (w_py - w_col[4] - 0.8).clamp(0.0, 1e-3)
+            ) * 1e6  # 1 inside, else 0
+            win = win * (fside[:wr] * attr[8, :wr] * storeys)
+            albedo[:, :wr] = torch.lerp(albedo[:, :wr], _GLASS.to(dev).view(3, 1, 1), win)
         # lane markings below the horizon: dashed centre line (3 m in 9 m) and solid edge lines
         if hr < H:
             gx_, fp = px[hr:], footprint[hr:]

@@ -188,28 +188,10 @@ class TextureAtlas:
         self.image = (
             atlas.unsqueeze(0).to(self.device).contiguous(memory_format=torch.channels_last)
         )
-        self._tables: dict = {}  # _level_tables per (device, dtype)
         # sample() computes the block offsets in closed form
         assert all(
             x == 2 * size + 1 - 2 * size / 2**lv + 2 * lv for lv, x in enumerate(self._x_offsets)
         )
-
-    def _level_tables(self, device: torch.device, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
-        """Per mip level ``l``: the normalised grid x of its column block's first texel and
-        the texel → grid scales along x and y (level ``l`` is ``2^-l`` times smaller).
-
-        Column block ``l`` starts at ``sum_{j<l} (S / 2^j + 2) = 2 S (1 - 2^-l) + 2 l``; a
-        grid coordinate is ``g = 2 x / size - 1`` with ``x = offset + 1 + texel coordinate``."""
-        key = (device, dtype)
-        tables = self._tables.get(key)
-        if tables is None:
-            S, cx, cy = float(self.size), 2.0 / self.width, 2.0 / self.height
-            level = torch.arange(self.levels, dtype=torch.float64)
-            scale = torch.exp2(-level)
-            bx = ((2.0 * S + 1.0) * cx - 1.0) - (2.0 * S * cx) * scale + (2.0 * cx) * level
-            tables = tuple(t.to(device, dtype) for t in (bx, scale * cx, scale * cy))
-            self._tables[key] = tables
-        return tables
 
     def sample(
         self, tex_id: Tensor, u: Tensor, v: Tensor, lod: Tensor, channels_first: bool = False
@@ -229,21 +211,26 @@ class TextureAtlas:
         """
         n = u.shape[0]
         S = float(self.size)
+        cx, cy = 2.0 / self.width, 2.0 / self.height
         lod = lod.clamp(0.0, self.levels - 1.0)
         l0 = lod.floor()
         w1 = lod - l0
-        # the two levels' constants from small tables (see _level_tables), one gather each
-        level = l0.to(torch.int32)
-        level = torch.stack([level, (level + 1).clamp_(max=self.levels - 1)]).view(-1)  # (2N,)
-        bx, sx, sy = (t.index_select(0, level).view(2, n) for t in self._level_tables(u.device, u.dtype))
+        # grid x of level l's first texel (column block l starts at 2 S (1 - 2^-l) + 2 l):
+        # bx(l) = (2 S + 1) cx - 1 - 2 S cx 2^-l + 2 cx l, texel -> grid scales 2^-l (cx, cy);
+        # level l0 + 1 has half the scale. At the top level l0 + 1 is past the pyramid, but
+        # there w1 = 0, and the border-clamped sample it reads gets weight 0.
+        s0 = torch.exp2(l0.neg())
+        bx0 = (l0 * (2.0 * cx)).add_((2.0 * S + 1.0) * cx - 1.0).add_(s0, alpha=-2.0 * S * cx)
+        bx1 = torch.add(bx0, s0, alpha=S * cx).add_(2.0 * cx)
         # wrap once at level 0 (u mod S), then scale: (u mod S) / 2^l = (u / 2^l) mod (S / 2^l)
-        um = (u - S * torch.floor(u * (1.0 / S))).unsqueeze(0)
-        vm = (v - S * torch.floor(v * (1.0 / S))).unsqueeze(0)
-        cy = 2.0 / self.height
-        by = (tex_id.to(u.dtype) * ((S + 2.0) * cy) + (cy - 1.0)).unsqueeze(0)
+        um = u - S * torch.floor(u * (1.0 / S))
+        vm = v - S * torch.floor(v * (1.0 / S))
+        by = (tex_id.to(u.dtype) * ((S + 2.0) * cy)).add_(cy - 1.0)
         grid = torch.empty(1, 2, n, 2, device=u.device, dtype=u.dtype)
-        torch.addcmul(bx, um, sx, out=grid[0, :, :, 0])
-        torch.addcmul(by, vm, sy, out=grid[0, :, :, 1])
+        torch.addcmul(bx0, um, s0, value=cx, out=grid[0, 0, :, 0])
+        torch.addcmul(bx1, um, s0, value=0.5 * cx, out=grid[0, 1, :, 0])
+        torch.addcmul(by, vm, s0, value=cy, out=grid[0, 0, :, 1])
+        torch.addcmul(by, vm, s0, value=0.5 * cy, out=grid[0, 1, :, 1])
         out = torch.nn.functional.grid_sample(
             self.image, grid, mode="bilinear", padding_mode="border", align_corners=False
         )
@@ -264,9 +251,9 @@ def filtered_box(x: Tensor, lo: float, hi: float, width: Tensor) -> Tensor:
         ``(N,)`` coverage in ``[0, 1]``.
     """
     w = width.clamp(min=1e-6)
-    a = (x - 0.5 * w).clamp(lo, hi)
-    b = (x + 0.5 * w).clamp(lo, hi)
-    return (b - a) / w
+    half = 0.5 * w
+    a = (x - half).clamp_(lo, hi)
+    return (x + half).clamp_(lo, hi).sub_(a).div_(w)
 
 
 def filtered_pulse_train(x: Tensor, lo: float, hi: float, width: Tensor) -> Tensor:
@@ -282,9 +269,10 @@ def filtered_pulse_train(x: Tensor, lo: float, hi: float, width: Tensor) -> Tens
         width: ``(N,)`` filter width in periods.
     """
     w = width.clamp(min=1e-6)
-
-    def integral(y: Tensor) -> Tensor:
-        fl = y.floor()
-        return fl * (hi - lo) + (y - fl).clamp(lo, hi) - lo
-
-    return (integral(x + 0.5 * w) - integral(x - 0.5 * w)) / w
+    half = 0.5 * w
+    b, a = x + half, x - half
+    fb, fa = b.floor(), a.floor()
+    # F(b) - F(a) = (⌊b⌋ - ⌊a⌋)(hi - lo) + clamp(b - ⌊b⌋) - clamp(a - ⌊a⌋); the -lo cancel
+    b.sub_(fb).clamp_(lo, hi)
+    a.sub_(fa).clamp_(lo, hi)
+    return fb.sub_(fa).mul_(hi - lo).add_(b).sub_(a).div_(w)
