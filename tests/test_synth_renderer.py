@@ -380,3 +380,38 @@ def test_filtered_patterns_integrate_the_indicator():
         1.0,
         abs_tol=1e-6,
     )
+
+
+def test_argmin_slot_returns_the_minimum_and_its_index():
+    from depthstream.data.synth.driving import DrivingScene
+
+    gen = torch.Generator().manual_seed(0)
+    values = torch.rand(5, 7, 9, generator=gen) * 50.0 + 0.1
+    best, slot = DrivingScene._argmin_slot(values)
+    assert torch.equal(slot, values.argmin(dim=0))  # distinct values: the true argmin
+    assert torch.equal(best, values.amin(dim=0))
+    # values equal up to the slot bits (3 bits for K = 5): the lower index wins, and the
+    # value returned is that entry's, so depth and surface id agree
+    near = values.clone()
+    near[3] = (near[1].view(torch.int32) | 7).view(torch.float32)  # slot 1's value, low bits set
+    near[1] = (near[1].view(torch.int32) & ~7).view(torch.float32)
+    near[0] = near[1] + 1.0
+    best, slot = DrivingScene._argmin_slot(near[[0, 1, 3]])
+    assert torch.equal(slot, torch.ones_like(slot))
+    assert torch.equal(best, near[1])
+
+
+def test_windows_below_the_horizon_of_a_high_camera(driving):
+    """Windows start 2.6 m above the road, so the shader evaluates them only above the
+    horizon of a camera lower than that; a camera at 8 m must still see them below it."""
+    from depthstream.data.synth.driving import _GLASS
+
+    scene = driving.scene_model
+    T_high = driving.poses[0].copy()
+    T_high[1, 3] = -8.0  # y points down: 8 m above the road
+    albedo = scene.render_view(0, T_high, driving.K, H, W, lighting=False)["rgb"]
+    horizon = int(math.floor(driving.K[1, 2])) + 1
+    is_glass = (albedo - _GLASS).abs().amax(dim=-1) < 1e-4  # fully covered window pixels
+    assert int(is_glass[horizon:].sum()) > 20
+    low = scene.render_view(0, driving.poses[0], driving.K, H, W, lighting=False)["rgb"]
+    assert not bool(((low - _GLASS).abs().amax(dim=-1) < 1e-4)[horizon:].any())

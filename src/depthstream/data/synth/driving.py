@@ -721,7 +721,7 @@ class DrivingScene:
         # per-column candidate table: the extrusions whose rows are visible in this column
         cand = self._candidates(e_ok, None)
         t_ext = torch.full((H, W), MISS, device=dev)
-        k_ext = torch.zeros((H, W), dtype=torch.long, device=dev)
+        k_ext = torch.zeros((H, W), dtype=torch.int32, device=dev)
         table = torch.zeros(6, W, device=dev)  # rows: t_in, n_x, n_z, s, top y, global id
         if cand is not None:
             sel, idx = cand  # (W, K)
@@ -829,7 +829,7 @@ class DrivingScene:
         fhit = hit.float()
         k_col = table.shape[1] // W
         col = table.index_select(
-            1, (torch.arange(W, device=dev).view(1, W) * k_col + k_ext).reshape(-1)
+            1, (torch.arange(W, device=dev, dtype=torch.int32).view(1, W) * k_col + k_ext).reshape(-1)
         ).view(6, H, W)
         # kinds as 0/1 floats (extrusions win ties); a side is hit where t equals t_in
         fext = (t_ext == t).float() * fhit
