@@ -11,9 +11,11 @@ on a CPU with native bf16 that is channels_last + bf16 autocast, fp32 heads; on 
 fp16), called once per frame with the state of the previous frame carried, as
 ``DepthPredictor.predict`` runs it. The baseline goes the same way (its state is ``None``).
 
-Measurement: every round times one frame of every item in turn (round-robin), so a load
-change on a shared machine hits all rows alike; per row the median and the standard
-deviation over the rounds are reported (fps from the per-frame times). Wall time and the
+Measurement: every round times one frame of every item in turn (round-robin, the order
+rotated every round), so a load change on a shared machine hits all rows alike; per row the
+median and the standard deviation over the rounds are reported (fps from the per-frame
+times), and "vs baseline" is the median over the rounds of the row's time over the
+baseline's in the same round (:func:`relative_to`). Wall time and the
 process's CPU time are both reported: with one thread the CPU time is the frame's compute
 without the waits for cores that other processes hold. Each recurrent row keeps its
 state across rounds, like a long video.
@@ -27,7 +29,7 @@ Usage::
 
     python benchmarks/recurrent_speed.py                        # 192x640, 1 and 2 threads
     python benchmarks/recurrent_speed.py --threads 2 --repeats 30
-    python benchmarks/recurrent_speed.py --extra                # + the 512-channel attention rows
+    python benchmarks/recurrent_speed.py --extra                # + attention at 256/256 and 512/512 channels
     python benchmarks/recurrent_speed.py --mode fp32            # fp32 channels_last (eager: plain fp32)
     python benchmarks/recurrent_speed.py --device cuda --threads 0
 """
@@ -104,7 +106,7 @@ class Item:
 
 
 def time_round_robin(items: list[Item], rounds: int, warmup: int, device: torch.device) -> None:
-    """Call every item once per round, ``warmup`` untimed rounds first.
+    """Call every item once per round (the order rotated every round), ``warmup`` untimed rounds first.
 
     Appends the wall time (``time.perf_counter``) to ``item.times`` and the CPU time of this
     process (``time.process_time``, all its threads) to ``item.cpu_times``, both in ms. With
@@ -112,7 +114,8 @@ def time_round_robin(items: list[Item], rounds: int, warmup: int, device: torch.
     for cores that other processes hold: the load-robust figure on a shared machine.
     """
     for r in range(warmup + rounds):
-        for item in items:
+        shift = r % len(items)  # a different item goes first in each round: no fixed position bias
+        for item in items[shift:] + items[:shift]:
             synchronize(device)
             cpu0, start = time.process_time(), time.perf_counter()
             item.run()
@@ -121,6 +124,14 @@ def time_round_robin(items: list[Item], rounds: int, warmup: int, device: torch.
             if r >= warmup:
                 item.times.append(wall * 1e3)
                 item.cpu_times.append(cpu * 1e3)
+
+
+def relative_to(item: list[float], baseline: list[float]) -> float:
+    """Median over the rounds of ``item / baseline - 1``, both timed in the same round.
+
+    On a shared machine whose speed drifts between rounds (other guests, steal time), the
+    ratio within a round cancels the drift that a ratio of the two medians keeps."""
+    return statistics.median(t / b for t, b in zip(item, baseline, strict=True)) - 1.0
 
 
 def _std(values: list[float]) -> float:
@@ -188,10 +199,11 @@ def measure(
 ) -> tuple[list[tuple[str, float, Item]], list[tuple[str, Item, Item, Item]], str]:
     """Build every row, time them round-robin; returns (rows, streaming-check rows, resolved mode)."""
     specs: list[tuple[str, ModelConfig]] = [(row, row_model_config(row)) for row in ROWS]
-    if extra:
+    if extra:  # other widths of the attention block (the configs: layer 1 128, layer 2 256)
         specs += [
-            ("convGRU + Attention, 512 ch.", row_model_config("convGRU + Attention", 512)),
-            ("convLSTM + Attention, 512 ch.", row_model_config("convLSTM + Attention", 512)),
+            (f"{row}, {c} ch. per layer", row_model_config(row, c))
+            for c in (256, 512)
+            for row in ("convGRU + Attention", "convLSTM + Attention")
         ]
     frame = torch.rand(3, height, width, generator=torch.Generator().manual_seed(0)).to(device)
     image = frame.unsqueeze(0)
@@ -223,8 +235,6 @@ def measure(
 
 def print_tables(rows: list[tuple[str, float, Item]], checks: list[tuple[str, Item, Item, Item]]) -> None:
     """Print Table 3 (markdown) and the streaming check."""
-    base_ms = statistics.median(rows[0][2].times)
-    base_cpu = statistics.median(rows[0][2].cpu_times)
     print("| Approach | GFLOPs/frame | Time (ms per frame) | Speed (fps) | vs baseline | CPU ms | CPU vs baseline | paper |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for name, gflops, item in rows:
@@ -233,16 +243,16 @@ def print_tables(rows: list[tuple[str, float, Item]], checks: list[tuple[str, It
         paper = PAPER_MS.get(name)
         paper_txt = f"{100 * (paper / PAPER_MS['Baseline'] - 1):+.0f}%" if paper else ""
         first = item is rows[0][2]
-        rel = "" if first else f"{100 * (ms / base_ms - 1):+.1f}%"
-        rel_cpu = "" if first else f"{100 * (cpu / base_cpu - 1):+.1f}%"
+        rel = "" if first else f"{100 * relative_to(item.times, rows[0][2].times):+.1f}%"
+        rel_cpu = "" if first else f"{100 * relative_to(item.cpu_times, rows[0][2].cpu_times):+.1f}%"
         print(
             f"| {name} | {gflops:.2f} | {ms:.1f} ± {_std(item.times):.1f} | "
             f"{statistics.median(fps):.2f} ± {_std(fps):.2f} | {rel} | {cpu:.1f} | {rel_cpu} | {paper_txt} |"
         )
     for name, _, item in rows:
-        if "Attention" in name and "512" not in name:
-            over = statistics.median(item.times) / base_ms - 1
-            over_cpu = statistics.median(item.cpu_times) / base_cpu - 1
+        if "Attention" in name and "per layer" not in name:
+            over = relative_to(item.times, rows[0][2].times)
+            over_cpu = relative_to(item.cpu_times, rows[0][2].cpu_times)
             verdict = "meets" if over <= GOAL else "misses"
             print(f"goal: {name} {100 * over:+.1f}% over the baseline (CPU time {100 * over_cpu:+.1f}%), "
                   f"{verdict} the +{100 * GOAL:.0f}% goal on wall time")
@@ -270,7 +280,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--mode", default="auto", choices=INFERENCE_MODES,
                         help="inference path (optimize_for_inference): auto is the project default")
-    parser.add_argument("--extra", action="store_true", help="also time attention with 512 channels per layer")
+    parser.add_argument(
+        "--extra", action="store_true", help="also time attention with 256 and 512 channels in both layers"
+    )
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     threads = [int(t) for t in args.threads.split(",") if t.strip()]

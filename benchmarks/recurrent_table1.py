@@ -24,6 +24,7 @@ Table 1 as markdown with the machine, the budget and the data size.
 Checkpoint sizes add up (model + Adam state, 60-230 MB each): ``last.pt`` files and
 consumed stage-1 checkpoints are deleted unless ``--keep-checkpoints``. Finished rows are
 cached in ``<out>/results/<row>.json`` and reused by a later run with the same settings
+and the same network (a row whose config changed its bottleneck is retrained)
 (``--fresh`` retrains).
 
 Usage::
@@ -148,6 +149,16 @@ def _tidy(run_dir: Path, keep_best: bool) -> None:
         (run_dir / "best.pt").unlink(missing_ok=True)
 
 
+def _network_args(stem: str) -> dict:
+    """The network a row's config builds (encoder, bottleneck and its args), for the result cache."""
+    model = load_config(CONFIGS / f"{stem}.yaml").model
+    return json.loads(
+        json.dumps(
+            {"encoder": model.encoder, "bottleneck": model.bottleneck, "args": model.bottleneck_args}
+        )
+    )
+
+
 def run_row(
     stem: str, args: argparse.Namespace, common: list[str], data_root: Path, baseline_ckpt: Path | None
 ) -> dict:
@@ -262,9 +273,12 @@ def main(argv: list[str] | None = None) -> int:
     records = []
     for stem in stems:
         cached = results_dir / f"{stem}.json"
+        network = _network_args(stem)
         if cached.is_file() and not args.fresh:
             record = json.loads(cached.read_text())
-            if record.get("settings") == settings:
+            # a record from before this check has no "network"; one whose config has since
+            # changed the network (e.g. its widths) is retrained
+            if record.get("settings") == settings and record.get("network", network) == network:
                 print(f"{stem}: reusing the cached result in {cached}")
                 records.append(record)
                 continue
@@ -272,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
         record = run_row(stem, args, common, data_root, baseline_ckpt if baseline_ckpt.is_file() else None)
         record["settings"] = settings
+        record["network"] = network
         cached.write_text(json.dumps(record, indent=2))
         print(f"{stem}: RMSE {record['metrics']['rmse']:.3f}, abs_rel {record['metrics']['abs_rel']:.3f} "
               f"({record['train_seconds']:.0f} s training)")

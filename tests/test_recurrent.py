@@ -448,3 +448,33 @@ def test_decoder_accepts_bottleneck_output_and_baseline_weights_preload(
             assert torch.isfinite(out["depth"]).all()
             assert (out["depth"] >= 0.1 - 1e-6).all() and (out["depth"] <= 100.0 + 1e-3).all()
     assert len(state) == len(model.bottleneck.state_names)
+
+
+@pytest.mark.parametrize("cell", ["convgru", "convlstm"])
+def test_per_layer_widths_shape_the_state_h0_and_decoder_input(cell):
+    b = RecurrentBottleneck(
+        IN_CH, cell=cell, modification="attention", hidden_channels=[3, 5], learnable_h0=True
+    )
+    assert b.layer_channels == (3, 5) and b.hidden_channels == 5
+    assert b.out_channels[-1] == 10  # H2_t ⊕ u_t, both layer-2 wide
+    assert [c.hidden_channels for c in b.cells] == [3, 5]
+    assert b.cells[1].conv_x.in_channels == 3  # layer 2 reads layer 1's hidden state
+    state = b.initial_state(2, (4, 6))
+    shapes = dict(zip(b.state_names, (tuple(s.shape) for s in state), strict=True))
+    per_layer = {"h1": 3, "h2": 5, **({"c1": 3, "c2": 5} if cell == "convlstm" else {})}
+    for name, c in per_layer.items():
+        assert shapes[name] == (2, c, 4, 6)
+    assert shapes["past_h1"] == (2, 3, 3, 4, 6) and shapes["past_h2"] == (2, 3, 5, 4, 6)
+    cell_states = b.state_names[: len(per_layer)]  # h1, [c1], h2, [c2]
+    assert [p.shape[0] for p in b.initial_states] == [per_layer[n] for n in cell_states]
+    feats = [torch.rand(2, c, 4, 6) for c in IN_CH]
+    out, state = b(feats, None)
+    out, state = b(feats, state)
+    assert out[-1].shape == (2, 10, 4, 6)
+    assert tuple(state[b.state_names.index("past_h1")].shape) == (2, 3, 3, 4, 6)
+
+
+@pytest.mark.parametrize("bad", [[4], [4, 0], [4, "8"], "8", [True, 4]])
+def test_per_layer_widths_are_checked(bad):
+    with pytest.raises(ConfigError, match="hidden_channels"):
+        RecurrentBottleneck(IN_CH, modification="attention", hidden_channels=bad)

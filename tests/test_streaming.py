@@ -58,7 +58,14 @@ def _one_thread():
 
 @pytest.fixture(scope="module")
 def attention_model():
-    return _model(cell="convgru", modification="attention", activation="elu", learnable_h0=True)
+    # per-layer widths (layer 1 narrower, as the Table 1 attention configs have them)
+    return _model(
+        cell="convgru",
+        modification="attention",
+        activation="elu",
+        learnable_h0=True,
+        hidden_channels=[16, 32],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -142,6 +149,7 @@ def test_forward_clip_rejects_bad_shape(attention_model):
             "modification": "attention",
             "activation": "elu",
             "learnable_h0": True,
+            "hidden_channels": [16, 32],  # the state tensors differ in width per layer
         },
         None,  # the stateless identity baseline
     ],

@@ -215,10 +215,14 @@ class RecurrentBottleneck(nn.Module):
     ``features[-1]`` (``Z_t``, ``(B, C_in, h, w)``) goes through ``num_layers`` recurrent
     layers; what replaces it at the decoder input depends on ``modification``:
 
-    * ``"none"``: ``H_t`` of the last layer (eqs. 6-7), ``hidden_channels`` channels;
-    * ``"concat"`` (mod. 1, eq. 8): ``H_t ⊕ H_{t-1}``, ``2 * hidden_channels``;
-    * ``"fusion"`` (mod. 2, eq. 8): ``1x1 conv(H_t ⊕ H_{t-1})``, ``hidden_channels``;
-    * ``"attention"`` (mod. 3, eqs. 9-12, two layers): ``H2_t ⊕ u_t``, ``2 * hidden_channels``.
+    * ``"none"``: ``H_t`` of the last layer (eqs. 6-7), ``C`` channels;
+    * ``"concat"`` (mod. 1, eq. 8): ``H_t ⊕ H_{t-1}``, ``2C``;
+    * ``"fusion"`` (mod. 2, eq. 8): ``1x1 conv(H_t ⊕ H_{t-1})``, ``C``;
+    * ``"attention"`` (mod. 3, eqs. 9-12, two layers): ``H2_t ⊕ u_t``, ``2C``;
+
+    ``C`` is the last layer's width. ``hidden_channels`` is one width for every layer or a
+    list with one per layer: e.g. ``[128, 256]`` for attention, where layer 1 only feeds
+    layer 2 and the alignment scores (eq. 10) and layer 2 gives the decoder ``2 x 256``.
 
     For concat / fusion ``H_{t-1}`` is the last layer's hidden state carried in the state,
     i.e. the initial state ``h0`` at the first frame. For attention, the first frames have
@@ -242,7 +246,7 @@ class RecurrentBottleneck(nn.Module):
         in_channels: list[int],
         cell: str = "convgru",
         num_layers: int | None = None,
-        hidden_channels: int | None = None,
+        hidden_channels: int | Sequence[int] | None = None,
         kernel_size: int = 3,
         activation: str = "tanh",
         modification: str = "none",
@@ -276,10 +280,20 @@ class RecurrentBottleneck(nn.Module):
             )
         if not isinstance(attention_k, int) or attention_k < 1:
             raise _arg_error("attention_k", f"must be a positive integer, got {attention_k!r}.")
-        hidden = in_channels[-1] if hidden_channels is None else hidden_channels
-        if not isinstance(hidden, int) or hidden < 1:
+        if hidden_channels is None:
+            hidden_channels = in_channels[-1]
+        widths = (
+            [hidden_channels] * num_layers
+            if isinstance(hidden_channels, int)
+            else list(hidden_channels)
+        )
+        if len(widths) != num_layers or any(
+            not isinstance(c, int) or isinstance(c, bool) or c < 1 for c in widths
+        ):
             raise _arg_error(
-                "hidden_channels", f"must be a positive integer, got {hidden_channels!r}."
+                "hidden_channels",
+                f"must be a positive integer or a list of {num_layers} (one per layer), "
+                f"got {hidden_channels!r}.",
             )
         if h0_size is not None:
             if not learnable_h0:
@@ -293,13 +307,16 @@ class RecurrentBottleneck(nn.Module):
         self.cell_type = cell
         self.modification = modification
         self.attention_k = attention_k
-        self.hidden_channels = hidden
+        self.layer_channels: tuple[int, ...] = tuple(widths)
+        self.hidden_channels = widths[-1]  # the last layer's, what the decoder sees
+        inputs = [in_channels[-1], *widths[:-1]]
         self.cells = nn.ModuleList(
             [
-                cell_cls(in_channels[-1] if layer == 0 else hidden, hidden, kernel_size, activation)
-                for layer in range(num_layers)
+                cell_cls(c_in, c, kernel_size, activation)
+                for c_in, c in zip(inputs, widths, strict=True)
             ]
         )
+        hidden = widths[-1]
         self.fusion = TemporalFusion(hidden) if modification == "fusion" else None
         deepest = 2 * hidden if modification in ("concat", "attention") else hidden
         self.out_channels = list(in_channels[:-1]) + [deepest]
@@ -316,11 +333,11 @@ class RecurrentBottleneck(nn.Module):
 
         self.h0_size = None if h0_size is None else (int(h0_size[0]), int(h0_size[1]))
         if learnable_h0:
-            shape = (hidden, 1, 1) if self.h0_size is None else (hidden, *self.h0_size)
+            spatial = (1, 1) if self.h0_size is None else self.h0_size
             self.initial_states: nn.ParameterList | None = nn.ParameterList(
                 [
-                    nn.Parameter(torch.zeros(shape), requires_grad=h0_trainable)
-                    for _ in range(self._num_cell_states)
+                    nn.Parameter(torch.zeros(c, *spatial), requires_grad=h0_trainable)
+                    for c in self._cell_state_channels()
                 ]
             )
         else:
@@ -329,6 +346,11 @@ class RecurrentBottleneck(nn.Module):
     @property
     def num_layers(self) -> int:
         return len(self.cells)
+
+    def _cell_state_channels(self) -> list[int]:
+        """Channels of each cell-state tensor in :attr:`state_names` order (``h`` and ``c`` of a layer share its width)."""
+        per_layer = 2 if self.cell_type == "convlstm" else 1
+        return [c for c in self.layer_channels for _ in range(per_layer)]
 
     def freeze_initial_state(self) -> None:
         """Training stage 2: stop training the learnt initial state (it stays in use at every sequence start)."""
@@ -355,11 +377,10 @@ class RecurrentBottleneck(nn.Module):
         h, w = int(size[0]), int(size[1])
         if dtype is None:
             dtype = torch.get_default_dtype()
-        c = self.hidden_channels
         if self.initial_states is None:
             cell_states = [
                 torch.zeros(batch, c, h, w, device=device, dtype=dtype)
-                for _ in range(self._num_cell_states)
+                for c in self._cell_state_channels()
             ]
         else:
             if self.h0_size is not None and self.h0_size != (h, w):
@@ -368,13 +389,15 @@ class RecurrentBottleneck(nn.Module):
                     f"but the deepest feature is {[h, w]}; run at the training resolution."
                 )
             cell_states = [
-                p.to(device=device, dtype=dtype).expand(batch, c, h, w) for p in self.initial_states
+                p.to(device=device, dtype=dtype).expand(batch, p.shape[0], h, w)
+                for p in self.initial_states
             ]
         state = list(cell_states)
         if self.modification == "attention":
             k = self.attention_k
-            state.append(torch.zeros(batch, k, c, h, w, device=device, dtype=dtype))
-            state.append(torch.zeros(batch, k, c, h, w, device=device, dtype=dtype))
+            c1, c2 = self.layer_channels
+            state.append(torch.zeros(batch, k, c1, h, w, device=device, dtype=dtype))
+            state.append(torch.zeros(batch, k, c2, h, w, device=device, dtype=dtype))
             state.append(torch.zeros(batch, k, device=device, dtype=dtype))
         return tuple(state)
 
