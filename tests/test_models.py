@@ -240,6 +240,35 @@ def test_decoder_head_is_a_sigmoid_of_its_bias():
     assert torch.allclose(out, torch.sigmoid(torch.tensor(-2.0)).expand_as(out))
 
 
+def test_six_level_decoder_is_monodepths_output_stride_64_decoder():
+    """A six-level pyramid (monodepth's ResNet-50 at output stride 64) gets a sixth level;
+    five widths extend by half the finest, and the outputs stay at H / 2^s."""
+    pyramid = [64, 64, 256, 512, 1024, 2048]
+    dec = DepthDecoder(pyramid, num_scales=4, channels=[32, 64, 128, 256, 512]).eval()
+    assert dec.channels == [16, 32, 64, 128, 256, 512]
+    assert len(dec.upconv0) == len(dec.upconv1) == 6
+    # monodepth's six levels: upconv_l (3x3, in -> c_l) and iconv_l (3x3, c_l + skip -> c_l)
+    widths, skips = [16, 32, 64, 128, 256, 512], [0, *pyramid[:-1]]
+    inputs = [*widths[1:], pyramid[-1]]
+    expected = sum(
+        (9 * c_in * c + c) + (9 * (c + skip) * c + c)
+        for c_in, c, skip in zip(inputs, widths, skips, strict=True)
+    ) + sum(9 * c * 1 + 1 for c in widths[:4])
+    assert sum(p.numel() for p in dec.parameters()) == expected
+    h, w = 128, 256  # the stride-64 level is 2x4 (reflection padding needs 2 pixels)
+    feats = [
+        torch.rand(1, c, h // s, w // s)
+        for c, s in zip(pyramid, (2, 4, 8, 16, 32, 64), strict=True)
+    ]
+    with torch.no_grad():
+        outs = dec(feats)
+    assert [tuple(o.shape) for o in outs] == [(1, 1, h // 2**s, w // 2**s) for s in range(4)]
+    with pytest.raises(ValueError, match="one width per encoder level"):
+        DepthDecoder(pyramid, channels=[64, 128, 256, 512])
+    with pytest.raises(ValueError, match="6 feature levels"):
+        dec(feats[1:])
+
+
 # --------------------------------------------------------------------------- DepthNet
 
 

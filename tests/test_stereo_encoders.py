@@ -15,8 +15,14 @@ from depthstream.models.stereo_encoders import GodardBottleneck, godard_resnet50
 
 H, W = 64, 128
 # module docstring's table: strides and channels of the five levels at each output stride
-STRIDES = {64: [2, 4, 8, 16, 64], 32: [2, 4, 8, 16, 32], 16: [2, 4, 8, 16, 16], 8: [2, 4, 8, 8, 8]}
-CHANNELS = {64: [64, 64, 256, 512, 2048], 32: [64, 256, 512, 1024, 2048]}
+# output stride 64 is monodepth's six-level pyramid (skips at strides 2, 4, 8, 16, 32)
+STRIDES = {
+    64: [2, 4, 8, 16, 32, 64],
+    32: [2, 4, 8, 16, 32],
+    16: [2, 4, 8, 16, 16],
+    8: [2, 4, 8, 8, 8],
+}
+CHANNELS = {64: [64, 64, 256, 512, 1024, 2048], 32: [64, 256, 512, 1024, 2048]}
 BUILDERS = {"resnet50_os": resnet50_os, "godard_resnet50": godard_resnet50}
 
 

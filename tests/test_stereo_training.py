@@ -476,16 +476,6 @@ def paper_params(stem: str) -> float:
     return PAPER_PARAMS.get(stem, PAPER_PARAMS.get(stem[:2]))
 
 
-def os64_shortfall(decoder_channels: list[int]) -> int:
-    """Parameters the five-level U-Net has less at output stride 64 than at 8-32: its skips there are
-    the stem, max-pool, blocks 1 and 2 (64, 64, 256, 512 channels) instead of the stem and blocks
-    1-3 (64, 256, 512, 1024), i.e. the decoder convolutions of levels 2-4 see fewer input channels."""
-    return 9 * sum(
-        (c32 - c64) * decoder_channels[level]
-        for level, c32, c64 in ((4, 1024, 512), (3, 512, 256), (2, 256, 64))
-    )
-
-
 def test_every_row_of_every_table_has_a_config_naming_it():
     counts = {}
     for path in ROW_FILES:
@@ -506,9 +496,7 @@ def test_config_loads_and_builds_with_its_rows_parameter_count(path):
     with torch.device("meta"):
         model = build_depth_net(cfg.model)
     count = sum(p.numel() for p in model.parameters())
-    expected = paper_params(path.stem) * 1e6
-    if cfg.model.encoder_args["output_stride"] == 64:
-        expected -= os64_shortfall(cfg.model.decoder_args["channels"])
+    expected = paper_params(path.stem) * 1e6  # at every output stride, 64 included
     assert abs(count - expected) < 0.1e6, (count, expected)
     StereoObjective(cfg)  # the objective accepts every row
 

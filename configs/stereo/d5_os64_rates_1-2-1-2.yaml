@@ -2,8 +2,8 @@
 # of ResNet blocks 1-4 dilated by [1, 2, 1, 2] (Figure A.2). Paper: abs_rel 0.1135, sq_rel 1.1240, rmse 5.675, log_rmse 0.200, a1 0.851, a2 0.947, a3 0.980; 58.4 M parameters.
 # The rows keep the 1-1-1-1 ASPP after the encoder: the row 'output stride 16, 1-1-1-1' has
 # exactly the numbers of Table D.2's 'output stride 16, ASPP 1-1-1-1'.
-# Built here it has 56.9 M: at output stride 64 the five-level U-Net skips no stride-32
-# feature (see depthstream.models.stereo_encoders).
+# At output stride 64 the pyramid and the decoder have six levels (monodepth's; decoder
+# widths 8 ... 256 from _aspp.yaml's 16 ... 256): 58.5 M, the paper gives 58.4 M.
 base: _aspp.yaml
 name: d5_os64_rates_1-2-1-2
 model:

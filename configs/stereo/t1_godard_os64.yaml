@@ -2,8 +2,8 @@
 # stride 64, no ASPP. Paper: abs rel 0.1120, 15 min/epoch, 6.12 GB, 58.4 M parameters.
 # Stage strides 2,2,2,2; where a stride is removed the paper's
 # authors just drop it (godard_resnet50 dilate: false).
-# Built here it has 55.3 M: at output stride 64 the five-level U-Net skips no stride-32
-# feature (see depthstream.models.stereo_encoders), monodepth's six-level decoder does.
+# At output stride 64 the pyramid and the decoder have monodepth's six levels (skips at
+# strides 2-32, decoder widths 16 ... 512 from the base's 32 ... 512): 58.4 M as in the paper.
 base: _base.yaml
 name: t1_godard_os64
 model:

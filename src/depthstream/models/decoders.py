@@ -43,13 +43,20 @@ class DepthDecoder(nn.Module):
     """monodepth2's ``DepthDecoder``: sigmoid maps at scales ``0 … num_scales-1``.
 
     Args:
-        in_channels: channels of the five input levels, finest first (the encoder's
-            ``num_ch_enc`` or the bottleneck's ``out_channels``).
-        num_scales: number of output scales (1–5); scale ``s`` has resolution ``H / 2^s``.
+        in_channels: channels of the input levels, finest first (the encoder's
+            ``num_ch_enc`` or the bottleneck's ``out_channels``): five for the usual
+            stride-32 pyramid, one more level per extra stride (e.g. six for monodepth's
+            ResNet-50 at output stride 64).
+        num_scales: number of output scales (1 … number of levels); scale ``s`` has
+            resolution ``H / 2^s``.
         num_output_channels: channels of each head (1 for depth; 2 for stereo methods that
             predict left and right disparities).
         upsample_mode: ``"nearest"`` (monodepth2) or ``"bilinear"``.
-        channels: decoder channels per level, ``[16, 32, 64, 128, 256]`` as in monodepth2.
+        channels: decoder channels per level, finest first, ``[16, 32, 64, 128, 256]`` as in
+            monodepth2: one per input level, or one fewer, and then the finest level gets half
+            the width of the next (the way the widths halve level by level), so one list fits
+            every output stride: ``[32, 64, 128, 256, 512]`` becomes monodepth's six-level
+            ``[16, 32, ..., 512]`` on a six-level (output stride 64) pyramid.
         use_skips: concatenate encoder levels (U-Net skips).
     """
 
@@ -64,12 +71,16 @@ class DepthDecoder(nn.Module):
     ):
         super().__init__()
         in_channels, channels = [int(c) for c in in_channels], [int(c) for c in channels]
-        if len(in_channels) != 5 or len(channels) != 5:
+        levels = len(in_channels)
+        if len(channels) == levels - 1 and channels:
+            channels = [max(1, channels[0] // 2), *channels]
+        if levels < 2 or len(channels) != levels:
             raise ValueError(
-                f"the decoder needs five levels, got in_channels={in_channels} and channels={channels}."
+                f"the decoder needs one width per encoder level (at least two), got "
+                f"in_channels={in_channels} and channels={channels}."
             )
-        if not 1 <= num_scales <= 5:
-            raise ValueError(f"num_scales must be between 1 and 5, got {num_scales}.")
+        if not 1 <= num_scales <= levels:
+            raise ValueError(f"num_scales must be between 1 and {levels}, got {num_scales}.")
         if upsample_mode not in ("nearest", "bilinear"):
             raise ValueError(
                 f"upsample_mode must be 'nearest' or 'bilinear', got {upsample_mode!r}."
@@ -84,8 +95,8 @@ class DepthDecoder(nn.Module):
         self.use_skips = use_skips
         self.upconv0 = nn.ModuleList()
         self.upconv1 = nn.ModuleList()
-        for i in range(5):  # index i = decoder level i (resolution of encoder level i - 1)
-            c_in = in_channels[-1] if i == 4 else channels[i + 1]
+        for i in range(levels):  # index i = decoder level i (resolution of encoder level i - 1)
+            c_in = in_channels[-1] if i == levels - 1 else channels[i + 1]
             self.upconv0.append(ConvBlock(c_in, channels[i]))
             c_in = channels[i] + (in_channels[i - 1] if use_skips and i > 0 else 0)
             self.upconv1.append(ConvBlock(c_in, channels[i]))
@@ -102,17 +113,18 @@ class DepthDecoder(nn.Module):
         return F.interpolate(x, size=size, mode=self.upsample_mode, align_corners=align)
 
     def forward(self, features: list[Tensor]) -> list[Tensor]:
-        """Sigmoid maps from a five-level pyramid ``features`` (finest first).
+        """Sigmoid maps from the pyramid ``features`` (finest first, one per input level).
 
         Returns:
             ``num_scales`` tensors ``(B, num_output_channels, H / 2^s, W / 2^s)`` in (0, 1),
             index ``s`` = scale ``s`` (finest first), where ``H / 2`` is the size of ``features[0]``.
         """
-        if len(features) != 5:
-            raise ValueError(f"the decoder needs five feature levels, got {len(features)}.")
+        levels = len(self.in_channels)
+        if len(features) != levels:
+            raise ValueError(f"the decoder needs {levels} feature levels, got {len(features)}.")
         outputs: list[Tensor] = [features[0]] * self.num_scales  # placeholders, all replaced
         x = features[-1]
-        for i in range(4, -1, -1):
+        for i in range(levels - 1, -1, -1):
             x = self.upconv0[i](x)
             skip = features[i - 1] if i > 0 else None
             x = self._upsample(x, skip.shape[-2:] if skip is not None else None)

@@ -34,21 +34,22 @@ Where a stride is removed, ``resnet50_os`` dilates the following 3×3 convolutio
 (torchvision's ``replace_stride_with_dilation``, as DeepLab does); ``godard_resnet50``
 just removes it, as the paper's authors did, unless ``dilate=True``.
 
-Feature pyramid (five levels, finest first, as the ``unet`` decoder expects; the decoder
-upsamples each level to the size of the next skip):
+Feature pyramid (finest first, as the ``unet`` decoder takes it; the decoder upsamples each
+level to the size of the next skip): five levels, six at output stride 64:
 
-====  ==========================================  =====================  ===========================
- OS   levels                                       strides                channels
-====  ==========================================  =====================  ===========================
- 64   stem, max-pool, stage 1, stage 2, stage 4    2, 4, 8, 16, 64        64, 64, 256, 512, 2048
- 32   stem, stage 1, stage 2, stage 3, stage 4     2, 4, 8, 16, 32        64, 256, 512, 1024, 2048
- 16   stem, stage 1, stage 2, stage 3, stage 4     2, 4, 8, 16, 16        64, 256, 512, 1024, 2048
-  8   stem, stage 1, stage 2, stage 3, stage 4     2, 4, 8, 8, 8          64, 256, 512, 1024, 2048
-====  ==========================================  =====================  ===========================
+====  ===================================================  ========================  ================================
+ OS   levels                                               strides                   channels
+====  ===================================================  ========================  ================================
+ 64   stem, max-pool, stage 1, stage 2, stage 3, stage 4     2, 4, 8, 16, 32, 64       64, 64, 256, 512, 1024, 2048
+ 32   stem, stage 1, stage 2, stage 3, stage 4               2, 4, 8, 16, 32           64, 256, 512, 1024, 2048
+ 16   stem, stage 1, stage 2, stage 3, stage 4               2, 4, 8, 16, 16           64, 256, 512, 1024, 2048
+  8   stem, stage 1, stage 2, stage 3, stage 4               2, 4, 8, 8, 8             64, 256, 512, 1024, 2048
+====  ===================================================  ========================  ================================
 
-At OS 64 monodepth's decoder has six levels (skips at strides 2, 4, 8, 16 and 32); the
-``unet`` decoder has five, so stage 3 (stride 32) feeds stage 4 but is not a skip. This
-keeps the decoder's output scale ``s`` at ``H / 2^s`` for every output stride.
+At OS 64 this is monodepth's own pyramid: its decoder has six levels (``iconv6`` … ``iconv1``,
+skips at strides 2, 4, 8, 16 and 32), so the ``unet`` decoder gets six widths there
+(``[16, 32, 64, 128, 256, 512]`` for monodepth's); its output scale ``s`` stays at
+``H / 2^s`` for every output stride.
 
 Atrous rates inside the blocks (Table D.5, ``block_rates``, e.g. ``[1, 2, 1, 2]``): one rate
 per stage, multiplying the dilation of the stage's *main* convolution, the 3×3 convolution
@@ -144,31 +145,32 @@ def _block1_aspp(
 
 
 def _pyramid_strides(stage_strides: Sequence[int]) -> list[int]:
-    """Strides of the five pyramid levels (see the module docstring's table)."""
+    """Strides of the pyramid levels (see the module docstring's table)."""
     cumulative, s = [], 4
     for stride in stage_strides:
         s *= stride
         cumulative.append(s)
-    if stage_strides[0] == 2:  # stem, max-pool, stages 1, 2, 4
-        return [2, 4, cumulative[0], cumulative[1], cumulative[3]]
+    if stage_strides[0] == 2:  # stem, max-pool, stages 1-4
+        return [2, 4, *cumulative]
     return [2, *cumulative]
 
 
 def _select_levels(
     stem: Tensor, pooled: Tensor, stages: Sequence[Tensor], layer1_strided: bool
 ) -> list[Tensor]:
-    """The five pyramid levels from the stem, max-pool and four stage outputs."""
+    """The pyramid levels from the stem, max-pool and four stage outputs (six with a
+    strided stage 1, i.e. output stride 64; else five)."""
     if layer1_strided:
-        return [stem, pooled, stages[0], stages[1], stages[3]]
+        return [stem, pooled, *stages]
     return [stem, *stages]
 def _pyramid_channels(layer1_strided: bool) -> list[int]:
-    """Channels of the five returned levels (see :func:`_select_levels`)."""
-    return [64, 64, 256, 512, 2048] if layer1_strided else [64, 256, 512, 1024, 2048]
+    """Channels of the returned levels (see :func:`_select_levels`)."""
+    return [64, 64, 256, 512, 1024, 2048] if layer1_strided else [64, 256, 512, 1024, 2048]
 
 
 def _run_stages(encoder: nn.Module, stem: Tensor) -> list[Tensor]:
     """Max-pool, the four ResNet stages (ASPP after stage 1 when the encoder has one), and
-    the five pyramid levels; shared by both ResNet-50 encoders."""
+    the pyramid levels; shared by both ResNet-50 encoders."""
     pooled = encoder.maxpool(stem)
     f1 = encoder.layer1(pooled)
     f2 = encoder.layer2(f1 if encoder.aspp is None else encoder.aspp(f1))
@@ -196,7 +198,7 @@ class DilatedResnet50Encoder(ResnetEncoder):
         aspp_args: :class:`~depthstream.models.bottlenecks.aspp.ASPP` arguments for ``"block1"``.
 
     Attributes:
-        num_ch_enc, strides: channels and strides of the five levels (module docstring).
+        num_ch_enc, strides: channels and strides of the levels (module docstring).
     """
 
     def __init__(
@@ -232,7 +234,7 @@ class DilatedResnet50Encoder(ResnetEncoder):
         self.num_ch_enc = _pyramid_channels(self._layer1_strided)
 
     def forward(self, images: Tensor) -> list[Tensor]:
-        """Five feature maps of ``images`` ``(B, 3N, H, W)`` in [0, 1], finest first.
+        """The feature pyramid of ``images`` ``(B, 3N, H, W)`` in [0, 1], finest first.
 
         Returns:
             ``[(B, num_ch_enc[i], H / strides[i], W / strides[i])]``.
@@ -297,7 +299,7 @@ class GodardResnet50Encoder(nn.Module):
             docstring); False: identity shortcuts where shapes allow.
 
     Attributes:
-        num_ch_enc, strides: channels and strides of the five levels (module docstring).
+        num_ch_enc, strides: channels and strides of the levels (module docstring).
     """
 
     def __init__(
@@ -354,7 +356,7 @@ class GodardResnet50Encoder(nn.Module):
         self.num_ch_enc = _pyramid_channels(self._layer1_strided)
 
     def forward(self, images: Tensor) -> list[Tensor]:
-        """Five feature maps of ``images`` ``(B, 3N, H, W)`` in [0, 1] (not normalised), finest first.
+        """The feature pyramid of ``images`` ``(B, 3N, H, W)`` in [0, 1] (not normalised), finest first.
 
         Returns:
             ``[(B, num_ch_enc[i], H / strides[i], W / strides[i])]``.
