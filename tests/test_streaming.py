@@ -189,3 +189,18 @@ def test_initial_state_matches_bottleneck_and_leaves_batchnorm_alone(attention_m
         state[0][1], model.bottleneck.initial_states[0].detach().expand(32, 2, 3)
     )
     assert initial_state(_model("identity"), 1, H, W) == ()
+
+
+def test_resizing_to_the_network_and_back():
+    from depthstream.inference.predictor import resize_to_image, resize_to_network
+
+    image = torch.rand(1, 3, 50, 70, generator=torch.Generator().manual_seed(0))
+    assert resize_to_network(image, (50, 70)) is image  # already the network's size
+    small = resize_to_network(image, (25, 35))
+    assert small.shape == (1, 3, 25, 35)
+    # antialiased: a 1-pixel stripe pattern shrunk 5x averages out instead of aliasing
+    stripes = (torch.arange(70) % 2).float().expand(1, 3, 50, 70)
+    assert (resize_to_network(stripes, (10, 14)) - 0.5).abs().max() < 0.05
+    depth = torch.full((1, 1, 25, 35), 7.5)
+    back = resize_to_image(depth, (50, 70))
+    assert back.shape == (1, 1, 50, 70) and torch.allclose(back, torch.tensor(7.5))

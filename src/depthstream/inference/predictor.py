@@ -56,6 +56,22 @@ def to_tensor_image(image: np.ndarray | Image.Image | torch.Tensor) -> torch.Ten
     return x.unsqueeze(0)
 
 
+def resize_to_network(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``(B, 3, H, W)`` images resized to the network's ``size`` (bilinear, antialiased when
+    shrinking); returned as they are when they already have it."""
+    if tuple(images.shape[-2:]) == tuple(size):
+        return images
+    return F.interpolate(images, size=size, mode="bilinear", align_corners=False, antialias=True)
+
+
+def resize_to_image(maps: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``(B, C, h, w)`` network outputs (depth, disparity) resized back to the image's ``size``
+    (bilinear); returned as they are when they already have it."""
+    if tuple(maps.shape[-2:]) == tuple(size):
+        return maps
+    return F.interpolate(maps, size=size, mode="bilinear", align_corners=False)
+
+
 class DepthPredictor:
     """A trained depth network with its input size: images in, metric depth out.
 
@@ -128,9 +144,7 @@ class DepthPredictor:
     def _prepare(self, image: Any) -> tuple[torch.Tensor, tuple[int, int]]:
         x = to_tensor_image(image).to(self.device)
         original = (x.shape[-2], x.shape[-1])
-        if original != self.input_size:
-            x = F.interpolate(x, size=self.input_size, mode="bilinear", align_corners=False, antialias=True)
-        return x, original
+        return resize_to_network(x, self.input_size), original
 
     def _stereo_disparity(self, x: torch.Tensor) -> torch.Tensor:
         """Left disparity ``(B, 1, h, w)`` (fraction of the width) of a stereo network on ``x``."""
@@ -153,9 +167,7 @@ class DepthPredictor:
         x, original = self._prepare(image)
         flip = self.post_process if post_process is None else post_process
         disp = predict_with_flip(self._stereo_disparity, x) if flip else self._stereo_disparity(x)
-        if original != self.input_size:
-            disp = F.interpolate(disp, size=original, mode="bilinear", align_corners=False)
-        return disp[0, 0].cpu().numpy()
+        return resize_to_image(disp, original)[0, 0].cpu().numpy()
 
     def _stereo_depth(self, image: Any, fx: float | None, baseline: float | None) -> np.ndarray:
         """Metric depth ``fx · B / (d · W)`` of a stereo network, with the given or stored calibration."""
@@ -196,10 +208,7 @@ class DepthPredictor:
             out = {"depth": 1.0 / inverse}
         else:
             out = self.runner(x, state)
-        depth = out["depth"]
-        if original != self.input_size:
-            depth = F.interpolate(depth, size=original, mode="bilinear", align_corners=False)
-        result = depth[0, 0].float().cpu().numpy()
+        result = resize_to_image(out["depth"], original)[0, 0].float().cpu().numpy()
         return (result, out.get("state")) if return_state else result
 
 

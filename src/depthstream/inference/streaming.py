@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from PIL import Image
 from torch import Tensor, nn
 
+from depthstream.inference.predictor import resize_to_image, resize_to_network
 from depthstream.models.sequence import forward_clip  # noqa: F401  (re-exported: the loop Streamer must equal)
 
 # the encoder's total stride: the decoder's skip levels need sizes divisible by it
@@ -114,16 +114,8 @@ class Streamer:
         height, width = image.shape[-2:]
         size = self._network_size(height, width)
         with torch.inference_mode():
-            if (height, width) != size:
-                image = F.interpolate(
-                    image, size=size, mode="bilinear", align_corners=False, antialias=True
-                )
-            out = self.runner(image, self.state)
+            out = self.runner(resize_to_network(image, size), self.state)
             self.state = out["state"]
-            depth = out["depth"]
-            if depth.shape[-2:] != (height, width):
-                depth = F.interpolate(
-                    depth, size=(height, width), mode="bilinear", align_corners=False
-                )
+            depth = resize_to_image(out["depth"], (height, width))
         self.frame_index += 1
         return depth[0, 0].float().cpu().numpy()
