@@ -308,7 +308,8 @@ class RecurrentBottleneck(nn.Module):
         self.modification = modification
         self.attention_k = attention_k
         self.layer_channels: tuple[int, ...] = tuple(widths)
-        self.hidden_channels = widths[-1]  # the last layer's, what the decoder sees
+        hidden = widths[-1]  # the last layer's, what the decoder sees
+        self.hidden_channels = hidden
         inputs = [in_channels[-1], *widths[:-1]]
         self.cells = nn.ModuleList(
             [
@@ -316,7 +317,6 @@ class RecurrentBottleneck(nn.Module):
                 for c_in, c in zip(inputs, widths, strict=True)
             ]
         )
-        hidden = widths[-1]
         self.fusion = TemporalFusion(hidden) if modification == "fusion" else None
         deepest = 2 * hidden if modification in ("concat", "attention") else hidden
         self.out_channels = list(in_channels[:-1]) + [deepest]
