@@ -19,8 +19,10 @@ Protocols:
   default is the local squared NCC over 9×9 windows (VoxelMorph's window);
   ``window=None`` gives the global Pearson coefficient (:func:`depthstream.evaluation.ncc.ncc`);
 * pose — :func:`evaluate_pose`: AF-SfMLearner's protocol of
-  :mod:`depthstream.evaluation.trajectory` (5-frame snippets, scale-aligned ATE, rotation
-  error, mean and std), trajectories written as TUM files.
+  :mod:`depthstream.evaluation.trajectory` (``pose[k+1] @ inv(pose[k])`` chained over
+  5-frame snippets; the *snippet ATE / RE*, mean and std), the whole-trajectory ATE
+  (Umeyama similarity alignment, RMSE; evo's ``--align --correct_scale``) as a second,
+  separately named number, trajectories written as TUM files.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from depthstream.evaluation.trajectory import (
     relative_poses,
     rotation_error,
     snippet_ate,
+    trajectory_ate,
     write_tum,
 )
 from depthstream.geometry import invert_transform, warp_by_depth_pose
@@ -173,7 +176,12 @@ def evaluate_ncc(
 
 @dataclass
 class PoseReport:
-    """Trajectory metrics of one sequence (Tables 4 and 7) and the TUM files written."""
+    """Trajectory metrics of one sequence (Tables 4 and 7) and the TUM files written.
+
+    ``ate_*`` / ``re_*`` are the *snippet* ATE / RE of ``protocol`` (the paper's Table 4
+    numbers under the default ``"af_sfmlearner"``); ``trajectory_ate`` is the
+    whole-trajectory ATE (RMSE after a similarity alignment), a different number.
+    """
 
     sequence: str
     ate_mean: float
@@ -181,7 +189,42 @@ class PoseReport:
     re_mean: float
     re_std: float
     num_frames: int
+    trajectory_ate: float = float("nan")
+    protocol: str = "af_sfmlearner"
     paths: dict[str, Path] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, float | int | str]:
+        """The numbers under the names they are reported with (``metrics.json``, the CLI)."""
+        return {
+            "protocol": self.protocol,
+            "snippet_ate_mean": self.ate_mean,
+            "snippet_ate_std": self.ate_std,
+            "snippet_re_mean": self.re_mean,
+            "snippet_re_std": self.re_std,
+            "trajectory_ate": self.trajectory_ate,
+            "num_frames": self.num_frames,
+        }
+
+    def summary(self) -> str:
+        """One line: ``<sequence>: snippet ATE m ± s, snippet RE m ± s rad, trajectory ATE x``."""
+        return (
+            f"{self.sequence}: snippet ATE {self.ate_mean:.4f} ± {self.ate_std:.4f}, "
+            f"snippet RE {self.re_mean:.4f} ± {self.re_std:.4f} rad ({self.protocol}), "
+            f"trajectory ATE {self.trajectory_ate:.4f} (Sim(3)-aligned RMSE)"
+        )
+
+
+def _gt_poses(layout: SequenceLayout, sequence: str) -> np.ndarray:
+    """``(F, 4, 4)`` ground-truth ``T_world_cam`` of every frame of ``sequence``."""
+    gt = []
+    for f in range(layout.num_frames(sequence)):
+        pose = layout.pose(sequence, f)
+        if pose is None:
+            raise ValueError(
+                f"the dataset at '{layout.root}' has no ground-truth pose for frame {f} of '{sequence}'."
+            )
+        gt.append(np.asarray(pose, dtype=np.float64))
+    return np.stack(gt)
 
 
 def evaluate_pose(
@@ -191,34 +234,35 @@ def evaluate_pose(
     out_dir: str | Path | None = None,
     snippet: int = 5,
     progress: bool = False,
+    protocol: str = "af_sfmlearner",
 ) -> PoseReport:
     """AF-SfMLearner's pose evaluation of one sequence (Tables 4, 7).
 
-    ``rel[i] = pose_fn(frame_i, frame_i+1) = T_i_(i+1)`` for every consecutive pair; over
-    5-frame snippets (:func:`~depthstream.evaluation.trajectory.snippet_ate`,
-    :func:`~depthstream.evaluation.trajectory.rotation_error`) the ATE after aligning the
-    first position and fitting one scale, and the rotation error (radians), each as mean and
-    population std over the snippets. Errors are in the layout's unit (mm for SCARED).
+    ``rel[i] = pose_fn(frame_i, frame_i+1) = T_i_(i+1)`` for every consecutive pair. The
+    snippet ATE / RE (:func:`~depthstream.evaluation.trajectory.snippet_errors`): under the
+    default ``protocol="af_sfmlearner"`` ground truth and predictions are both scored as
+    ``T_(i+1)_i`` (AF-SfMLearner's ``pose[k+1] @ inv(pose[k])``) chained over 5-frame
+    snippets as its ``dump_xyz`` / ``dump_r`` chain them; the ATE after aligning the first
+    position and fitting one scale, the rotation error in radians, each as mean and
+    population std over the snippets. ``protocol="first_camera_frame"`` chains ``T_i_(i+1)``
+    instead (see :mod:`~depthstream.evaluation.trajectory`). ``trajectory_ate``: the chained
+    predictions against the whole ground-truth trajectory after a similarity alignment
+    (:func:`~depthstream.evaluation.trajectory.trajectory_ate`). Errors are in the layout's
+    unit (mm for SCARED).
 
     With ``out_dir``, writes ``<sequence>_pred.tum`` (the chained predictions, network
     scale) and ``<sequence>_gt.tum`` (ground truth), both relative to the sequence's first
-    camera (``/`` in the sequence name becomes ``_``); align them with a similarity
-    transform (e.g. ``evo_ape --align --correct_scale``) to compare whole trajectories.
+    camera (``/`` in the sequence name becomes ``_``); ``evo_ape tum <gt> <pred> --align
+    --correct_scale`` on them prints ``trajectory_ate`` as its ``rmse``.
 
     Raises:
-        ValueError: the layout has no ground-truth poses, or the sequence has fewer than 3 frames.
+        ValueError: the layout has no ground-truth poses, the sequence has fewer than 3
+            frames, or ``protocol`` is unknown.
     """
     n = layout.num_frames(sequence)
     if n < 3:
         raise ValueError(f"evaluate_pose: sequence '{sequence}' has {n} frames; at least 3 are needed.")
-    gt = []
-    for f in range(n):
-        pose = layout.pose(sequence, f)
-        if pose is None:
-            raise ValueError(
-                f"the dataset at '{layout.root}' has no ground-truth pose for frame {f} of '{sequence}'."
-            )
-        gt.append(np.asarray(pose, dtype=np.float64))
+    gt_poses = torch.from_numpy(_gt_poses(layout, sequence))
     frames = range(n - 1)
     if progress:
         from tqdm.auto import tqdm
@@ -230,15 +274,19 @@ def evaluate_pose(
         current = layout.image(sequence, f + 1)
         rel.append(np.asarray(pose_fn(previous, current), dtype=np.float64))
         previous = current
-    gt_poses = torch.from_numpy(np.stack(gt))
     pred_rel = torch.from_numpy(np.stack(rel))
-    ate_mean, ate_std = snippet_ate(gt_poses, pred_rel, snippet)
-    re_mean, re_std = rotation_error(gt_poses, pred_rel, snippet)
-    report = PoseReport(sequence, ate_mean, ate_std, re_mean, re_std, n)
+    ate_mean, ate_std = snippet_ate(gt_poses, pred_rel, snippet, protocol)
+    re_mean, re_std = rotation_error(gt_poses, pred_rel, snippet, protocol)
+    pred_poses = accumulate_poses(pred_rel)
+    gt_local = accumulate_poses(relative_poses(gt_poses))
+    report = PoseReport(
+        sequence, ate_mean, ate_std, re_mean, re_std, n,
+        trajectory_ate=trajectory_ate(gt_local, pred_poses), protocol=protocol,
+    )
     if out_dir is not None:
         out = Path(out_dir)
         stem = sequence.replace("/", "_")
         stamps = np.arange(n, dtype=np.float64)
-        report.paths["pred"] = write_tum(out / f"{stem}_pred.tum", stamps, accumulate_poses(pred_rel))
-        report.paths["gt"] = write_tum(out / f"{stem}_gt.tum", stamps, accumulate_poses(relative_poses(gt_poses)))
+        report.paths["pred"] = write_tum(out / f"{stem}_pred.tum", stamps, pred_poses)
+        report.paths["gt"] = write_tum(out / f"{stem}_gt.tum", stamps, gt_local)
     return report
