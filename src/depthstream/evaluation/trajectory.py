@@ -181,7 +181,7 @@ def snippet_relative_poses(rel_poses, protocol: str = "af_sfmlearner") -> Tensor
     """
     rel = _poses(rel_poses, "rel_poses")
     if protocol == "af_sfmlearner":
-        return invert_transform(rel)
+        return torch.linalg.inv(rel)  # a general inverse, as AF-SfMLearner's pinv
     if protocol == "first_camera_frame":
         return rel
     raise ValueError(f"pose protocol must be one of {', '.join(POSE_PROTOCOLS)}, got {protocol!r}.")
