@@ -55,7 +55,7 @@ from kornia.geometry.conversions import quaternion_to_rotation_matrix, rotation_
 from torch import Tensor
 
 from depthstream.data.formats.base import DataFormatError
-from depthstream.geometry.pose import invert_transform, make_transform, relative_pose
+from depthstream.geometry.pose import make_transform, relative_pose
 
 _DTYPE = torch.float64
 
