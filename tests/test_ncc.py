@@ -74,3 +74,42 @@ def test_bad_input_raises(images):
         ncc(img, img, window=4)
     with pytest.raises(ValueError, match="mask"):
         ncc(img, img, mask=torch.ones(2, 1, 5, 5))
+
+
+def _local_ncc_by_loops(a: np.ndarray, b: np.ndarray, window: int, signed: bool) -> float:
+    """Eq. 13 written out: per pixel, the correlation over its window (the samples inside
+    the image, all channels) with local means; squared unless ``signed``; mean over pixels."""
+    _, h, w = a.shape
+    r = window // 2
+    values = []
+    for y in range(h):
+        for x in range(w):
+            sa = a[:, max(0, y - r) : y + r + 1, max(0, x - r) : x + r + 1].ravel()
+            sb = b[:, max(0, y - r) : y + r + 1, max(0, x - r) : x + r + 1].ravel()
+            da, db = sa - sa.mean(), sb - sb.mean()
+            cross, var = (da * db).sum(), (da * da).sum() * (db * db).sum()
+            values.append(cross / np.sqrt(var) if signed else cross**2 / var)
+    return float(np.mean(values))
+
+
+@pytest.mark.parametrize("form", ["squared", "signed"])
+def test_local_forms_equal_eq13_written_out(images, form):
+    img, noise = images
+    a, b = img[:1, :, :6, :7], (0.4 * img - 0.8 * noise)[:1, :, :6, :7]
+    ref = _local_ncc_by_loops(a[0].numpy(), b[0].numpy(), 3, signed=form == "signed")
+    assert ncc(a, b, window=3, form=form, eps=0.0).item() == pytest.approx(ref, abs=1e-10)
+    if form == "squared":  # the default with a window is eq. 13's squared form
+        assert ncc(a, b, window=3, eps=0.0).item() == pytest.approx(ref, abs=1e-10)
+
+
+def test_signed_local_form_sees_the_sign(images):
+    img, _ = images
+    ones = torch.ones(2, dtype=torch.float64)
+    assert torch.allclose(ncc(img, -img, window=9), ones, atol=1e-6)  # squared: sign-invariant
+    assert torch.allclose(ncc(img, -img, window=9, form="signed"), -ones, atol=1e-6)
+    assert torch.allclose(ncc(img, 3.0 * img + 1.0, window=9, form="signed"), ones, atol=1e-6)
+    # the global coefficient is signed by default; its squared form is r^2
+    r = ncc(img, 0.5 * img + torch.flip(img, dims=[-1]))
+    assert torch.allclose(ncc(img, 0.5 * img + torch.flip(img, dims=[-1]), form="squared"), r * r)
+    with pytest.raises(ValueError, match="form"):
+        ncc(img, img, window=9, form="absolute")

@@ -16,8 +16,9 @@ Protocols:
   warped into the target view with the predicted depth and pose (eq. 13); the predicted
   depth and pose share the network's scale, so no scaling is needed. The paper calls it
   "normalized *local* cross-correlation" after the registration papers [41, 42], so the
-  default is the local squared NCC over 9×9 windows (VoxelMorph's window);
-  ``window=None`` gives the global Pearson coefficient (:func:`depthstream.evaluation.ncc.ncc`);
+  default is eq. 13's *squared* local NCC over 9×9 windows (VoxelMorph's window), which
+  is sign-invariant; ``form="signed"`` keeps the sign, ``window=None`` gives the global
+  Pearson coefficient (:func:`depthstream.evaluation.ncc.ncc`);
 * pose — :func:`evaluate_pose`: AF-SfMLearner's protocol of
   :mod:`depthstream.evaluation.trajectory` (``pose[k+1] @ inv(pose[k])`` chained over
   5-frame snippets; the *snippet ATE / RE*, mean and std), the whole-trajectory ATE
@@ -129,6 +130,7 @@ def evaluate_ncc(
     offset: int = -1,
     window: int | None = NCC_WINDOW,
     progress: bool = False,
+    form: str | None = None,
 ) -> dict[str, float]:
     """Mean NCC per sequence between each target frame and its synthesised frame (Tables 2, 6).
 
@@ -137,7 +139,9 @@ def evaluate_ncc(
     ``offset < 0`` ``T_source_target = pose_fn(source, target)``, for ``offset > 0`` its
     inverse ``pose_fn(target, source)⁻¹``. The NCC (:func:`depthstream.evaluation.ncc.ncc`,
     local ``window`` or global for ``None``) is taken over the pixels that land inside the
-    source; entries whose source frame falls outside the sequence are skipped.
+    source; entries whose source frame falls outside the sequence are skipped. ``form``:
+    ``"squared"`` (the default with a window: eq. 13's squared local NCC, sign-invariant)
+    or ``"signed"`` (:data:`depthstream.evaluation.ncc.NCC_FORMS`).
 
     Returns:
         ``{sequence: mean NCC}`` in the order the sequences first appear in ``entries``.
@@ -167,7 +171,7 @@ def evaluate_ncc(
         depth = np.asarray(predict(target), dtype=np.float64)
         K = layout.intrinsics(entry.sequence, entry.side)
         warped, valid = synthesise_target(target, source, depth, T, K)
-        value = ncc(_image_tensor(target), warped, valid, window=window)
+        value = ncc(_image_tensor(target), warped, valid, window=window, form=form)
         scores.setdefault(entry.sequence, []).append(float(value[0]))
     if not scores:
         raise ValueError(f"evaluate_ncc: no entry has a frame at offset {offset} inside its sequence.")

@@ -3,21 +3,28 @@
 The endoscopy paper scores a model without ground truth by warping a source frame ``s``
 into the target view with the predicted depth and pose, and correlating the synthesised
 frame ``t̂`` with the target ``t`` ("a coefficient closer to 1 indicates greater
-similarity"). Its eq. 13 is garbled in print (the denominator lacks its squares), so two
-readings are offered:
+similarity"). Its eq. 13 is the *squared local* NCC of the registration papers it cites
+(refs. [41, 42], VoxelMorph's ``NCC`` loss): its numerator is squared, its sum runs over
+pixels ``p`` of sums over each pixel's neighbourhood ``p_i`` with local means; the printed
+denominator lacks its squares, which we read as the local variances::
 
-* ``window=None`` (default): the standard zero-mean normalised correlation (Pearson
-  coefficient) of the two images over all valid pixels and channels, in ``[-1, 1]``;
-* ``window=w``: the *local* normalised cross-correlation of the registration papers the
-  metric is taken from (refs. [41, 42], VoxelMorph's ``NCC`` loss): for every pixel ``p``
-  the squared correlation of the two images over a ``w × w`` window around ``p``
-  (summed over channels too), averaged over the pixels, in ``[0, 1]``::
+    cc(p) = (Σ_i (s_i - s̄_p)(t_i - t̄_p))² / (Σ_i (s_i - s̄_p)² · Σ_i (t_i - t̄_p)²)
 
-      cc(p) = (Σ_i (s_i - s̄_p)(t_i - t̄_p))² / (Σ_i (s_i - s̄_p)² · Σ_i (t_i - t̄_p)²)
+Forms (:data:`NCC_FORMS`), by name:
 
-Both are invariant to an affine brightness change ``a·I + b`` with ``a > 0`` of either
-image (the local one also for ``a < 0``), which is why the paper uses them under the
-inter-frame brightness changes of endoscopy.
+* ``window=w, form="squared"`` — eq. 13 (the default of
+  :func:`depthstream.evaluation.endoscopy.evaluate_ncc`, ``w = 9``): ``cc(p)`` over a
+  ``w × w`` window (summed over channels too), averaged over the pixels, in ``[0, 1]``.
+  Squaring makes it *sign-invariant*: an inverted image (``a < 0`` below) scores 1 too.
+* ``window=w, form="signed"`` — the same windows without the square,
+  ``(Σ_i …) / sqrt(Σ_i … · Σ_i …)``, in ``[-1, 1]``: anti-correlated windows count as bad.
+* ``window=None`` (the default of :func:`ncc`) — the global zero-mean normalised
+  correlation (Pearson coefficient) over all valid pixels and channels, ``form="signed"``
+  by default (``"squared"`` gives its square).
+
+All are invariant to an affine brightness change ``a·I + b`` with ``a > 0`` of either
+image (the squared forms also for ``a < 0``), which is why the paper uses the metric under
+the inter-frame brightness changes of endoscopy.
 """
 
 from __future__ import annotations
@@ -25,6 +32,9 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+#: the NCC forms of :func:`ncc` (see the module)
+NCC_FORMS = ("squared", "signed")
 
 
 def _as_mask(mask: Tensor | None, like: Tensor) -> Tensor:
@@ -54,6 +64,7 @@ def ncc(
     mask: Tensor | None = None,
     window: int | None = None,
     eps: float = 1e-8,
+    form: str | None = None,
 ) -> Tensor:
     """Normalised cross-correlation of two images, one value per image (eq. 13).
 
@@ -64,14 +75,21 @@ def ncc(
             to use (e.g. the warp's ``valid`` mask); default all pixels.
         window: ``None`` for the global zero-mean normalised correlation (Pearson
             coefficient over all masked pixels and channels, in ``[-1, 1]``); an odd
-            integer ``w`` for the local squared NCC of refs. [41, 42] / VoxelMorph: the
-            squared correlation over each pixel's ``w × w × C`` neighbourhood (masked
-            pixels left out of the sums), averaged over the masked pixels, in ``[0, 1]``.
+            integer ``w`` for the local NCC of eq. 13 / refs. [41, 42] / VoxelMorph: the
+            squared (or, with ``form="signed"``, signed) correlation over each pixel's
+            ``w × w × C`` neighbourhood (masked pixels left out of the sums), averaged over
+            the masked pixels, in ``[0, 1]`` (``[-1, 1]`` signed).
         eps: added to the denominator; a constant image (or window) scores 0.
+        form: ``"squared"`` or ``"signed"`` (:data:`NCC_FORMS`); default ``"signed"``
+            for the global coefficient and ``"squared"`` (eq. 13) for a ``window``.
 
     Returns:
         ``(B,)`` correlation per image (1 for identical images up to ``a·I + b``, ``a > 0``).
     """
+    if form is None:
+        form = "signed" if window is None else "squared"
+    if form not in NCC_FORMS:
+        raise ValueError(f"ncc: form must be one of {', '.join(NCC_FORMS)}, got {form!r}")
     if a.shape != b.shape or a.dim() != 4:
         raise ValueError(
             f"ncc: images must both be (B, C, H, W), got {tuple(a.shape)} and {tuple(b.shape)}"
@@ -87,7 +105,8 @@ def ncc(
         cross = (w * da * db).sum(dim=(1, 2, 3))
         var_a = (w * da * da).sum(dim=(1, 2, 3))
         var_b = (w * db * db).sum(dim=(1, 2, 3))
-        return cross / (torch.sqrt(var_a * var_b) + eps)
+        r = cross / (torch.sqrt(var_a * var_b) + eps)
+        return r if form == "signed" else r * r
 
     if window < 1 or window % 2 == 0:
         raise ValueError(f"ncc: window must be a positive odd integer, got {window}")
@@ -102,5 +121,8 @@ def ncc(
     cross = sab - sa * sb / n_safe
     var_a = (saa - sa * sa / n_safe).clamp(min=0.0)
     var_b = (sbb - sb * sb / n_safe).clamp(min=0.0)
-    cc = cross * cross / (var_a * var_b + eps)
+    if form == "squared":
+        cc = cross * cross / (var_a * var_b + eps)
+    else:  # the square root of the squared form's denominator, so signed² == squared
+        cc = cross / torch.sqrt(var_a * var_b + eps)
     return (cc * m).sum(dim=(1, 2, 3)) / m.sum(dim=(1, 2, 3)).clamp(min=1.0)
