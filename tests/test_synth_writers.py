@@ -22,7 +22,7 @@ import tifffile
 import torch
 from PIL import Image
 
-from depthstream.data.formats import open_layout
+from depthstream.data.formats import held_out_note, open_layout
 from depthstream.data.formats.base import DataFormatError, SplitEntry
 from depthstream.data.formats.cityscapes import CityscapesLayout
 from depthstream.data.formats.kitti_raw import KittiRawLayout, read_kitti_calib
@@ -32,6 +32,7 @@ from depthstream.data.synth import sequence_seeds, synthesize
 from depthstream.data.synth.velodyne import KITTI_T_CAM_VELO, beam_directions, simulate_velodyne
 from depthstream.data.synth.writers import (
     encode_png_uint16,
+    holdout_note,
     holdout_splits,
     kitti_cam_to_cam,
     left_right_visible,
@@ -553,13 +554,71 @@ def test_holdout_splits_hold_out_whole_sequences():
     assert {e.sequence for e in splits["val"]} == {"s2"}
     assert {e.sequence for e in splits["train"]} == {"s0", "s1"}
     assert [e.frame for e in splits["test"]] == [1, 2, 3]
+    assert holdout_note(4, 5) is None
+    # too short to split: the splits share frames, and the note says so
     two = holdout_splits(["a", "b"], [3, 3])
     assert {e.sequence for e in two["train"]} == {"a"} and {e.sequence for e in two["test"]} == {
         "b"
     }
     assert two["val"] == two["test"]
+    assert "val and test are the same frames" in holdout_note(2, 3)
     one = holdout_splits(["a"], [2])
     assert one["train"] == one["test"] == [SplitEntry("a", 0), SplitEntry("a", 1)]
+    assert "train, val and test are the same frames" in holdout_note(1, 2)
+
+
+def _frames(entries):
+    return [e.frame for e in entries]
+
+
+def test_fewer_than_three_sequences_split_by_frame_range():
+    # two sequences: the first trains, the second's halves are val and test
+    two = holdout_splits(["a", "b"], [7, 10])
+    assert {e.sequence for e in two["train"]} == {"a"} and _frames(two["train"]) == [1, 2, 3, 4, 5]
+    assert {e.sequence for e in two["val"] + two["test"]} == {"b"}
+    assert _frames(two["val"]) == [1, 2, 3] and _frames(two["test"]) == [6, 7, 8]
+    assert holdout_note(2, 10) == (
+        "With 2 sequences, val and test are frame ranges of the second sequence "
+        "(val frames 0-4, test frames 5-9), not held-out sequences."
+    )
+    # one sequence of 20 frames: train 0-11, val 12-15, test 16-19; every entry's
+    # neighbours t-1 and t+1 lie in its own range, so no split sees another's images
+    one = holdout_splits(["a"], [20])
+    ranges = {"train": range(0, 12), "val": range(12, 16), "test": range(16, 20)}
+    for name, frames in ranges.items():
+        assert _frames(one[name]) == list(frames)[1:-1], name
+    assert "val frames 12-15, test frames 16-19" in holdout_note(1, 20)
+
+
+class _SplitLayout:
+    """A layout with only split files: ``{name: entries}``; a missing one raises."""
+
+    def __init__(self, splits):
+        self.splits = splits
+
+    def split(self, name):
+        if name not in self.splits:
+            raise DataFormatError(f"Split file '{name}_files.txt' is missing.")
+        return self.splits[name]
+
+
+def test_held_out_note_refuses_shared_frames_and_states_frame_ranges():
+    whole = holdout_splits(["a", "b", "c"], [5, 5, 5])
+    assert held_out_note(_SplitLayout(whole), "test") is None
+    ranged = holdout_splits(["a"], [20])
+    note = held_out_note(_SplitLayout(ranged), "test")
+    assert note == (
+        "The test split is split by frame range, not by sequence: it shares sequences with "
+        "train (a) and val (a), but no frames."
+    )
+    shared = holdout_splits(["a", "b"], [3, 3])  # val == test
+    with pytest.raises(ValueError, match=r"test split shares 1 of its 1 frames with the val split"):
+        held_out_note(_SplitLayout(shared), "test")
+    # a missing split file is not a leak; the other side of a stereo pair is the same frame
+    only_test = {"test": [SplitEntry("a", 1, "l")], "train": [SplitEntry("a", 1, "r")]}
+    with pytest.raises(ValueError, match="train split"):
+        held_out_note(_SplitLayout(only_test), "test")
+    assert held_out_note(_SplitLayout({"test": only_test["test"]}), "test") is None
 
 
 def test_split_files_round_trip_through_the_kitti_reader(tmp_path, seq):

@@ -91,7 +91,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--online", action="store_true", help="run whole test sequences frame by frame (recurrent models)")
     p.add_argument("--post-process", action="store_true", help="Godard's flip averaging of the prediction")
     p.add_argument("--ncc", action="store_true", help="also NCC between target and synthesised frames (self-supervised models)")
-    p.add_argument("--pose", action="store_true", help="also ATE / rotation error of the pose net on each test sequence")
+    p.add_argument("--pose", action="store_true", help="also snippet ATE / RE and the whole-trajectory ATE of the pose net on each test sequence")
+    p.add_argument("--pose-protocol", default="af_sfmlearner", choices=["af_sfmlearner", "first_camera_frame"],
+                   help="snippet chaining: AF-SfMLearner's evaluate_pose.py (default) or each snippet's trajectory in its first camera")
+    p.add_argument("--ncc-form", default="squared", choices=["squared", "signed"],
+                   help="local NCC: eq. 13's squared form (default, sign-invariant) or the signed form")
     p.add_argument("--out", default=None, help="where to write metrics.json / metrics.md (default: beside the checkpoint)")
     p.add_argument("--device", default="auto")
 
@@ -152,6 +156,12 @@ def _synth(args: argparse.Namespace) -> None:
         layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=True,
     )
     print(f"wrote {args.scene} dataset to {root}")
+    if not args.cityscapes:
+        from depthstream.data.synth.writers import holdout_note
+
+        note = holdout_note(args.sequences, args.frames)
+        if note:
+            print(note)
 
 
 def _train(args: argparse.Namespace) -> None:
@@ -181,6 +191,11 @@ def _evaluate(args: argparse.Namespace) -> None:
         split=args.split,
     )
     entries = layout.split(args.split)
+    from depthstream.data.formats import held_out_note
+
+    split_note = held_out_note(layout, args.split)  # refuses a split that holds train / val frames
+    if split_note:
+        print(split_note)
     if predictor.output == "stereo_disparity":
         from depthstream.evaluation.stereo import evaluate_stereo
 
@@ -210,14 +225,15 @@ def _evaluate(args: argparse.Namespace) -> None:
         pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
         extra: dict = {}
         if args.ncc:
-            extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries)
-            print("NCC per sequence: " + ", ".join(f"{k}: {v:.4f}" for k, v in extra["ncc"].items()))
+            extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries, form=args.ncc_form)
+            extra["ncc_form"] = args.ncc_form
+            print(f"NCC ({args.ncc_form} local 9x9) per sequence: " + ", ".join(f"{k}: {v:.4f}" for k, v in extra["ncc"].items()))
         if args.pose:
             extra["pose"] = {}
             for sequence in sorted({e.sequence for e in entries}):
-                pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out)
-                extra["pose"][sequence] = {"ate_mean": pose.ate_mean, "ate_std": pose.ate_std, "re_mean": pose.re_mean}
-                print(f"{sequence}: ATE {pose.ate_mean:.4f} ± {pose.ate_std:.4f}, RE {pose.re_mean:.4f} rad")
+                pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out, protocol=args.pose_protocol)
+                extra["pose"][sequence] = pose.as_dict()
+                print(pose.summary())
         (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))
         print(f"NCC / pose metrics and TUM trajectories written to {out}")
 

@@ -152,6 +152,55 @@ def read_split_file(path: str | Path) -> list[tuple[str, int, str, int]]:
     return entries
 
 
+#: the split names whose frames must not be scored as another split's
+SPLIT_NAMES = ("train", "val", "test")
+
+
+def held_out_note(layout: SequenceLayout, name: str) -> str | None:
+    """Check that split ``name`` is held out from the other splits of ``layout``.
+
+    Every other split of :data:`SPLIT_NAMES` that the layout has (a missing or unreadable
+    split file is skipped) is compared frame by frame (sequence and frame, either side).
+
+    Returns:
+        None when no sequence is shared; one sentence when sequences are shared but frames
+        are not (a split by frame range, as ``depthstream synth`` writes for fewer than three
+        sequences), naming the sequences.
+
+    Raises:
+        ValueError: one sentence when ``name`` holds frames of another split: a score on
+            them would be measured on training or validation frames.
+    """
+    entries = layout.split(name)
+    frames = {(e.sequence, e.frame) for e in entries}
+    sequences = {e.sequence for e in entries}
+    notes = []
+    for other in SPLIT_NAMES:
+        if other == name:
+            continue
+        try:
+            other_entries = layout.split(other)
+        except DataFormatError:
+            continue
+        shared = frames & {(e.sequence, e.frame) for e in other_entries}
+        if shared:
+            seq, frame = min(shared)
+            raise ValueError(
+                f"The {name} split shares {len(shared)} of its {len(frames)} frames with the "
+                f"{other} split (e.g. '{seq}' frame {frame}), so no {name} score is reported: "
+                f"hold out other sequences (three or more) or frame ranges in the split files."
+            )
+        common = sorted(sequences & {e.sequence for e in other_entries})
+        if common:
+            notes.append(f"{other} ({', '.join(common)})")
+    if not notes:
+        return None
+    return (
+        f"The {name} split is split by frame range, not by sequence: it shares sequences with "
+        f"{' and '.join(notes)}, but no frames."
+    )
+
+
 def open_layout(format: str, root: str | Path, **kwargs) -> SequenceLayout:
     """Open the dataset at ``root`` with the reader for ``format`` (see the module table).
 
@@ -199,6 +248,8 @@ __all__ = [
     "SplitEntry",
     "StereoRig",
     "VideoLayout",
+    "SPLIT_NAMES",
+    "held_out_note",
     "open_layout",
     "image_size",
     "read_png_uint16",

@@ -17,7 +17,7 @@
 
 Splits hold out whole sequences (:func:`~.writers.holdout_splits`): the last for test, the
 one before for val when there are three or more, every frame but each sequence's first and
-last. Sequence ``i`` is rendered with a seed drawn from ``numpy.random.SeedSequence(seed)``'s
+last; with fewer, val and test are frame ranges (:func:`~.writers.holdout_note` says which). Sequence ``i`` is rendered with a seed drawn from ``numpy.random.SeedSequence(seed)``'s
 ``i``-th child, so the data depend only on ``seed`` and the sizes.
 """
 

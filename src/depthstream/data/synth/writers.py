@@ -397,34 +397,95 @@ def holdout_roles(n: int) -> list[str]:
     return ["test" if i == n - 1 else "val" if n >= 3 and i == n - 2 else "train" for i in range(n)]
 
 
+#: fewest frames of a frame range that leaves an entry with both neighbours inside it
+_MIN_RANGE = 3
+
+
+def holdout_ranges(num_frames: list[int]) -> dict[str, list[tuple[int, int, int]]] | None:
+    """Frame ranges ``(sequence index, start, stop)`` per split when fewer than three
+    sequences (of ``num_frames`` frames each) cannot be held out whole, or None when they
+    can (three or more) or when the last sequence is too short to be split (then the splits
+    share frames, see :func:`holdout_note`).
+
+    With two sequences the first is ``train`` and the second is split in halves, ``val``
+    the first and ``test`` the second (at least 6 frames); with one, ``train`` is the first
+    frames, ``val`` and ``test`` the last two fifths (at least 3 frames each; 9 in all).
+    """
+    n, frames = len(num_frames), num_frames[-1]
+    if n >= 3:
+        return None
+    if n == 2:
+        if frames < 2 * _MIN_RANGE:
+            return None
+        half = frames // 2
+        return {"train": [(0, 0, num_frames[0])], "val": [(1, 0, half)], "test": [(1, half, frames)]}
+    held = max(_MIN_RANGE, frames // 5)
+    if frames < held * 2 + _MIN_RANGE:
+        return None
+    return {
+        "train": [(0, 0, frames - 2 * held)],
+        "val": [(0, frames - 2 * held, frames - held)],
+        "test": [(0, frames - held, frames)],
+    }
+
+
+def holdout_note(n: int, frames: int) -> str | None:
+    """One sentence saying how :func:`holdout_splits` splits ``n`` sequences of ``frames``
+    frames when it cannot hold out whole sequences for val and test (None when it can)."""
+    if n >= 3:
+        return None
+    ranges = holdout_ranges([frames] * n)
+    if ranges is None:
+        shared = "val and test are the same frames" if n == 2 else "train, val and test are the same frames"
+        return (
+            f"With {n} sequence{'s' if n > 1 else ''} of {frames} frames nothing more can be held out: "
+            f"{shared}, so `depthstream evaluate` refuses to report a test score on them."
+        )
+    (_, v0, v1), (_, t0, t1) = ranges["val"][0], ranges["test"][0]
+    where = "the second sequence" if n == 2 else "the only sequence, after training's frames"
+    return (
+        f"With {n} sequence{'s' if n > 1 else ''}, val and test are frame ranges of {where} "
+        f"(val frames {v0}-{v1 - 1}, test frames {t0}-{t1 - 1}), not held-out sequences."
+    )
+
+
 def holdout_splits(
     sequences: list[str], num_frames: list[int], sides: tuple[str, ...] = ("l",)
 ) -> dict[str, list[SplitEntry]]:
     """Train / val / test entries that hold out whole sequences (monodepth2 convention).
 
     The last sequence is ``test``; with three or more, the one before it is ``val`` and the
-    rest ``train``. With two, ``val`` reuses the test sequence; with one, all three splits
-    are that sequence (nothing can be held out). Each entry is a frame with both neighbours
-    (``1 .. F-2``, so ``t - 1`` and ``t + 1`` exist; every frame when ``F < 3``), once per side.
+    rest ``train``. With fewer, val and test are frame ranges (:func:`holdout_ranges`) when
+    the sequences are long enough; otherwise with two ``val`` reuses the test sequence and
+    with one all three splits are that sequence (:func:`holdout_note` says which). Each entry
+    is a frame with both neighbours inside its sequence or range (``start+1 .. stop-2``, so
+    ``t - 1`` and ``t + 1`` exist and belong to the same split; every frame when ``F < 3``),
+    once per side.
     """
     if not sequences or len(sequences) != len(num_frames):
         raise ValueError(
             "holdout_splits needs one frame count per sequence, and at least one sequence."
         )
     n = len(sequences)
-    roles = holdout_roles(n)
-    test = [n - 1]
-    val = [roles.index("val")] if "val" in roles else test
-    train = [i for i, role in enumerate(roles) if role == "train"] or test
 
-    def entries(indices: list[int]) -> list[SplitEntry]:
+    def entries(ranges: list[tuple[int, int, int]]) -> list[SplitEntry]:
         out = []
-        for i in indices:
-            frames = range(1, num_frames[i] - 1) if num_frames[i] >= 3 else range(num_frames[i])
+        for i, start, stop in ranges:
+            frames = range(start + 1, stop - 1) if stop - start >= 3 else range(start, stop)
             out += [SplitEntry(sequences[i], f, side) for f in frames for side in sides]
         return out
 
-    return {"train": entries(train), "val": entries(val), "test": entries(test)}
+    ranges = holdout_ranges(list(num_frames))
+    if ranges is None:
+        roles = holdout_roles(n)
+        test = [n - 1]
+        val = [roles.index("val")] if "val" in roles else test
+        train = [i for i, role in enumerate(roles) if role == "train"] or test
+        ranges = {
+            name: [(i, 0, num_frames[i]) for i in indices]
+            for name, indices in (("train", train), ("val", val), ("test", test))
+        }
+    return {name: entries(r) for name, r in ranges.items()}
 
 
 def write_split_files(
