@@ -32,6 +32,14 @@ from PIL import Image
 
 from depthstream.data.formats.base import SplitEntry
 from depthstream.data.formats.kitti_raw import read_kitti_calib
+from depthstream.data.synth.oxts import (
+    KITTI_FRAME_RATE,
+    T_ENU_WORLD,
+    drive_start_time,
+    kitti_timestamps,
+    write_lines,
+    write_oxts,
+)
 from depthstream.data.synth.velodyne import KITTI_T_CAM_VELO
 from depthstream.geometry import backproject, warp_by_disparity
 
@@ -125,6 +133,41 @@ def _check_same_calibration(path: Path, entries: dict) -> None:
             )
 
 
+def _rigid(entries: dict) -> np.ndarray:
+    """``(4, 4)`` from a calibration dict's ``R`` (9 values) and ``T`` (3 values)."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(entries["R"], dtype=np.float64).reshape(3, 3)
+    T[:3, 3] = np.asarray(entries["T"], dtype=np.float64).reshape(3)
+    return T
+
+
+def kitti_T_cam_imu(cam_to_cam: dict, velo_to_cam: dict, imu_to_velo: dict, cam: int = 2) -> np.ndarray:
+    """``T_camN_imu`` of a KITTI calibration, chained as the devkit and pykitti chain it:
+    ``T_N · R_rect_00 · T_cam0_velo · T_velo_imu`` with ``T_N`` the x shift ``P_rect_0N[0, 3] / fx``."""
+    P = np.asarray(cam_to_cam[f"P_rect_0{cam}"], dtype=np.float64).reshape(3, 4)
+    shift = np.eye(4)
+    shift[0, 3] = P[0, 3] / P[0, 0]
+    rect = np.eye(4)
+    rect[:3, :3] = np.asarray(cam_to_cam["R_rect_00"], dtype=np.float64).reshape(3, 3)
+    return shift @ rect @ _rigid(velo_to_cam) @ _rigid(imu_to_velo)
+
+
+def _write_gray_png(path: Path, rgb: np.ndarray) -> None:
+    """8-bit grayscale PNG of an RGB frame (PIL's ITU-R 601-2 luma, KITTI's cameras 0 / 1)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(rgb).convert("L").save(path, compress_level=3)
+
+
+def _write_sensor_timestamps(drive_dir: Path, stamps: list[str], folders: list[str]) -> None:
+    """``<folder>/timestamps.txt`` for each sensor, and the velodyne's sweep start / end (the
+    simulated sweep is instantaneous, so both equal the capture time)."""
+    for folder in folders:
+        write_lines(drive_dir / folder / "timestamps.txt", stamps)
+        if folder == "velodyne_points":
+            write_lines(drive_dir / folder / "timestamps_start.txt", stamps)
+            write_lines(drive_dir / folder / "timestamps_end.txt", stamps)
+
+
 def write_kitti_raw(
     root: str | Path,
     date: str,
@@ -132,6 +175,8 @@ def write_kitti_raw(
     seq,
     velodyne_scans: list[np.ndarray] | None = None,
     T_cam_velo: np.ndarray = KITTI_T_CAM_VELO,
+    gray: bool = True,
+    frame_rate: float = KITTI_FRAME_RATE,
 ) -> Path:
     """Write one rendered driving sequence as ``<root>/<date>/<date>_drive_%04d_sync``.
 
@@ -139,12 +184,20 @@ def write_kitti_raw(
     ``calib_velo_to_cam.txt``, ``calib_imu_to_velo.txt``, then ``image_02`` / ``image_03``
     PNGs, ``velodyne_points/data/%010d.bin`` (when ``velodyne_scans`` is given),
     ``proj_depth/groundtruth/image_02`` / ``image_03`` (from the dense depth) and
-    ``poses.txt`` (row-major 3x4 ``T_world_cam2`` per line).
+    ``poses.txt`` (row-major 3x4 ``T_world_cam2`` per line). For pykitti and the devkit also
+    grayscale ``image_00`` / ``image_01`` (the left / right view's luma: cameras 0 and 2, 1
+    and 3 coincide here), ``oxts/data/%010d.txt`` packets whose ``T_w_imu`` is
+    ``T_ENU_WORLD · T_world_cam2 · T_cam2_imu`` (:mod:`~depthstream.data.synth.oxts`, with
+    ``T_cam2_imu`` chained from the calibration written), ``oxts/dataformat.txt`` and
+    ``timestamps.txt`` for every sensor (``frame_rate`` Hz from the date at 13:00 plus
+    ``drive`` minutes; the velodyne's ``timestamps_start`` / ``_end`` too).
 
     Args:
         seq: a ``RenderedSequence`` (depth in metres).
         velodyne_scans: one ``(N, 4)`` float32 scan per frame, in the velodyne frame.
         T_cam_velo: the velodyne mount written to ``calib_velo_to_cam.txt``.
+        gray: write the grayscale cameras 0 / 1 (about 1/3 of an RGB PNG's encode time).
+        frame_rate: frames per second of the timestamps and OXTS rates (KITTI: 10).
 
     Returns:
         The drive folder.
@@ -186,6 +239,12 @@ def write_kitti_raw(
                     drive_dir / "proj_depth" / "groundtruth" / f"image_{cam}" / f"{name}.png",
                     encode_png_uint16(depth[frame]),
                 )
+        for cam, rgb in (("00", seq.rgb), ("01", seq.rgb_right)):
+            if gray and rgb is not None:
+                _write_gray_png(
+                    drive_dir / f"image_{cam}" / "data" / f"{name}.png",
+                    np.asarray(rgb[frame], dtype=np.uint8),
+                )
         if velodyne_scans is not None:
             path = drive_dir / "velodyne_points" / "data" / f"{name}.bin"
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -194,6 +253,13 @@ def write_kitti_raw(
             )
     poses = np.asarray(seq.poses, dtype=np.float64)
     (drive_dir / "poses.txt").write_text("".join(_fmt(p[:3, :4]) + "\n" for p in poses))
+    stamps = kitti_timestamps(drive_start_time(date, drive), num_frames, frame_rate)
+    T_cam2_imu = kitti_T_cam_imu(cam_to_cam, velo_to_cam, imu_to_velo)
+    write_oxts(drive_dir, T_ENU_WORLD @ poses @ T_cam2_imu, stamps, frame_rate)
+    sensors = [f"image_{c}" for c in ("00", "01", "02", "03") if (drive_dir / f"image_{c}").is_dir()]
+    if velodyne_scans is not None:
+        sensors.append("velodyne_points")
+    _write_sensor_timestamps(drive_dir, stamps, sensors)
     return drive_dir
 
 
