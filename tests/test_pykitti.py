@@ -131,3 +131,13 @@ def test_every_sensor_has_kitti_timestamps_and_the_oxts_format(drive):
     fields = [line.split(":")[0] for line in (folder / "oxts" / "dataformat.txt").read_text().splitlines()]
     assert fields == list(pykitti.utils.OxtsPacket._fields)
     assert (root / DATE / "calib_imu_to_velo.txt").is_file()
+
+
+def test_without_gray_cameras_pykitti_still_opens_the_drive(drive, tmp_path):
+    _, seq, _ = drive
+    write_kitti_raw(tmp_path, DATE, 3, seq, gray=False)
+    folder = tmp_path / DATE / f"{DATE}_drive_0003_sync"
+    assert not (folder / "image_00").exists() and not (folder / "image_01").exists()
+    data = pykitti.raw(str(tmp_path), DATE, "0003")
+    assert data.cam0_files == [] and len(data.cam2_files) == len(data.oxts) == FRAMES
+    assert not (folder / "velodyne_points").exists()  # no scans given, no timestamps either

@@ -71,6 +71,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--cityscapes", action="store_true",
                    help="driving: write Cityscapes stereo snippets (leftImg8bit, rightImg8bit, camera, disparity) instead of KITTI raw")
     p.add_argument("--no-velodyne", action="store_true", help="driving: skip the simulated LiDAR scans")
+    p.add_argument("--no-gray", action="store_true", help="driving: skip KITTI's grayscale cameras image_00 / image_01")
 
     p = add("train", "Train a model from a YAML config with key=value overrides.")
     p.add_argument("--config", help="YAML config file (see configs/)")
@@ -153,7 +154,7 @@ def _synth(args: argparse.Namespace) -> None:
     root = synthesize(
         scene=args.scene, out=args.out, sequences=args.sequences, frames=args.frames,
         height=args.height, width=args.width, seed=args.seed, device=args.device,
-        layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=True,
+        layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=True, gray=not args.no_gray,
     )
     print(f"wrote {args.scene} dataset to {root}")
     if not args.cityscapes:

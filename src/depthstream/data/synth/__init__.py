@@ -64,10 +64,12 @@ def synthesize(
     device: str = "cpu",
     progress: bool = True,
     velodyne: bool = True,
+    gray: bool = True,
 ) -> Path:
     """Render ``sequences`` sequences of ``frames`` frames at ``(height, width)`` and write
     them in ``layout`` (default: ``kitti_raw`` for driving, ``scared`` for endoscopy) under
-    ``out``; see the module for the trees and splits.
+    ``out``; see the module for the trees and splits. ``gray=False`` skips KITTI's grayscale
+    cameras ``image_00`` / ``image_01`` (about 15 CPU-ms per frame at 192x640).
 
     Returns:
         ``out``, the root to point the matching reader (or ``--data.root``) at.
@@ -124,7 +126,7 @@ def synthesize(
                 if velodyne
                 else None
             )
-            drive = write_kitti_raw(out, date, i + 1, seq, scans)
+            drive = write_kitti_raw(out, date, i + 1, seq, scans, gray=gray)
             names.append(f"{date}/{drive.name}")
         else:
             write_scared(out, i + 1, 1, seq)

@@ -153,9 +153,9 @@ def kitti_T_cam_imu(cam_to_cam: dict, velo_to_cam: dict, imu_to_velo: dict, cam:
 
 
 def _write_gray_png(path: Path, rgb: np.ndarray) -> None:
-    """8-bit grayscale PNG of an RGB frame (PIL's ITU-R 601-2 luma, KITTI's cameras 0 / 1)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(rgb).convert("L").save(path, compress_level=3)
+    """8-bit grayscale PNG of an RGB frame (PIL's ITU-R 601-2 luma, KITTI's cameras 0 / 1);
+    ~4.5 ms to encode at 192x640, a third of an RGB frame."""
+    _write_png(path, np.asarray(Image.fromarray(rgb).convert("L")))
 
 
 def _write_sensor_timestamps(drive_dir: Path, stamps: list[str], folders: list[str]) -> None:
