@@ -56,6 +56,18 @@ def test_evaluate_prints_and_writes_the_eigen_metrics(trained, tmp_path):
     assert (tmp_path / "metrics.md").read_text().startswith("| sequence | abs_rel")
 
 
+def test_evaluate_refuses_a_test_split_that_holds_training_frames(trained, tmp_path):
+    data, run = trained
+    splits = tmp_path / "splits"
+    splits.mkdir()
+    train = (data / "splits" / "train_files.txt").read_text()
+    (splits / "train_files.txt").write_text(train)
+    (splits / "test_files.txt").write_text(train.splitlines()[0] + "\n")  # a training frame
+    _, err = run_cli("evaluate", run / "best.pt", "--data", data, "--split-dir", splits, "--out", tmp_path / "e", expect=2)
+    assert "test split shares 1 of its 1 frames with the train split" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "e" / "metrics.json").exists()
+
+
 def test_predict_writes_what_it_says(trained, tmp_path):
     data, run = trained
     frame = next((data / "2011_09_26").glob("*_sync/image_02/data/0000000001.png"))

@@ -11,6 +11,7 @@ from depthstream.evaluation.metrics import (
 )
 from depthstream.evaluation.ncc import ncc
 from depthstream.evaluation.trajectory import (
+    POSE_PROTOCOLS,
     accumulate_poses,
     compute_ate,
     read_tum,
@@ -19,11 +20,14 @@ from depthstream.evaluation.trajectory import (
     rotation_error,
     snippet_ate,
     snippet_errors,
+    trajectory_ate,
+    umeyama_alignment,
     write_tum,
 )
 
 __all__ = [
     "METRIC_NAMES",
+    "POSE_PROTOCOLS",
     "MetricsAccumulator",
     "NoValidDepthError",
     "accumulate_poses",
@@ -39,5 +43,7 @@ __all__ = [
     "rotation_error",
     "snippet_ate",
     "snippet_errors",
+    "trajectory_ate",
+    "umeyama_alignment",
     "write_tum",
 ]
