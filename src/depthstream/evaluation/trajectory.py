@@ -8,7 +8,10 @@ and the one departure offered:
   them. Its relative poses are ``pose[k+1] @ inv(pose[k])`` of SCARED's world-to-camera
   ``camera-pose`` (``export_gt_pose.py``), i.e. ``T_(k+1)_k``, the pose of frame ``k`` in
   frame ``k+1`` (monodepth2's KITTI ground truth ``inv(inv(G_(k-1)) G_k)`` is the same
-  quantity), and the predictions are scored as the same quantity. Each snippet chains them
+  quantity), and the predictions are the same quantity (AF-SfMLearner's motion module is
+  trained as ``T_source_target`` on the input ``(source, target)`` and fed
+  ``(frame k+1, frame k)``). Its ground truth is stored in float32; we keep float64
+  (a ~1e-7 relative difference, far below the printed digits). Each snippet chains them
   from the identity by right multiplication, ``C_(j+1) = C_j · T_(j+1)_j`` (``dump_xyz`` /
   ``dump_r``, SfMLearner's ``cam_to_world @ T``). This product is *not* the snippet's
   camera trajectory (the factors are in the wrong order for that); it is the reference's
