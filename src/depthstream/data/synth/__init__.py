@@ -69,7 +69,7 @@ def synthesize(
     """Render ``sequences`` sequences of ``frames`` frames at ``(height, width)`` and write
     them in ``layout`` (default: ``kitti_raw`` for driving, ``scared`` for endoscopy) under
     ``out``; see the module for the trees and splits. ``gray=False`` skips KITTI's grayscale
-    cameras ``image_00`` / ``image_01`` (about 15 CPU-ms per frame at 192x640).
+    cameras ``image_00`` / ``image_01`` (12-15 CPU-ms per frame at 192x640).
 
     Returns:
         ``out``, the root to point the matching reader (or ``--data.root``) at.
