@@ -38,6 +38,13 @@ EPILOGS = {
   depthstream reconstruct --data data/scared_synth --format scared --sequence dataset1/keyframe1 --gt-depth --gt-pose""",
     "export": """examples:
   depthstream export runs/quickstart/best.pt --out model.onnx     # recurrent models get explicit state inputs/outputs""",
+    "report": """examples:
+  depthstream report runs/quickstart                      # run + its eval_test/ + any reconstruction below it
+  depthstream report runs/x/eval_test --out eval.html     # one evaluation
+  depthstream report recon --out recon.html               # a reconstruction: 3D view and camera path""",
+    "plot": """examples:
+  depthstream plot runs/quickstart                        # runs/quickstart/learning_curves.png
+  depthstream plot runs/a runs/b --out ab.png             # several runs overlaid""",
     "benchmark": """examples:
   depthstream benchmark                       # ResNet-18 U-Net at 192x640: ms/frame per inference path
   depthstream benchmark --height 96 --width 320 --repeats 5""",
@@ -53,10 +60,12 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="<command>")
 
     def add(name: str, help_text: str) -> argparse.ArgumentParser:
-        return sub.add_parser(
+        p = sub.add_parser(
             name, help=help_text, description=help_text, epilog=EPILOGS.get(name),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
+        p.add_argument("--quiet", action="store_true", help="no progress bars (results still go to stdout)")
+        return p
 
     p = add("synth", "Render synthetic scenes into the real KITTI / SCARED on-disk layouts.")
     p.add_argument("--scene", choices=["driving", "endoscopy"], default="driving")
@@ -76,6 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="YAML config file (see configs/)")
     p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. optim.lr=2e-4")
     p.add_argument("--resume", action="store_true", help="continue from last.pt in train.out_dir")
+    p.add_argument("--report", action="store_true", help="also write <run>/report.html (learning curves)")
 
     p = add("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.")
     p.add_argument("checkpoint")
@@ -94,6 +104,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--pose", action="store_true", help="also ATE / rotation error of the pose net on each test sequence")
     p.add_argument("--out", default=None, help="where to write metrics.json / metrics.md (default: beside the checkpoint)")
     p.add_argument("--device", default="auto")
+    p.add_argument("--report", action="store_true", help="also write <out>/report.html (tables, plots, worst frames)")
 
     p = add("predict", "Predict depth for an image, a folder of images or a video.")
     p.add_argument("checkpoint")
@@ -119,12 +130,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--voxel-size", type=float, default=None, help="voxel size in the depth unit (default: extent/192)")
     p.add_argument("--max-depth", type=float, default=None, help="ignore depth beyond this")
     p.add_argument("--device", default="auto")
+    p.add_argument("--report", action="store_true", help="also write <out>/report.html (3D view, camera path)")
 
     p = add("export", "Export a checkpoint to ONNX (state as explicit inputs/outputs for recurrent models).")
     p.add_argument("checkpoint")
     p.add_argument("--out", required=True, help="the .onnx file to write")
     p.add_argument("--height", type=int, default=0, help="input height (default: the training size)")
     p.add_argument("--width", type=int, default=0, help="input width (default: the training size)")
+
+    p = add("report", "Write one self-contained HTML report of a training run, evaluation or reconstruction folder.")
+    p.add_argument("folder", help="a run folder (train.out_dir), an evaluation folder or a reconstruction folder")
+    p.add_argument("--out", default=None, help="the HTML file to write (default: <folder>/report.html)")
+    p.add_argument("--title", default=None, help="page title")
+
+    p = add("plot", "Draw learning curves (train / validation loss, validation metric per epoch) of runs as a PNG.")
+    p.add_argument("runs", nargs="+", help="run folders (each with metrics.json); several are overlaid")
+    p.add_argument("--out", default=None, help="the PNG (default: <run>/learning_curves.png; learning_curves.png for several runs)")
+    p.add_argument("--metric", default="val_abs_rel", help="the validation field of the right panel")
 
     p = add("benchmark", "Time the depth network's inference paths on this machine.")
     p.add_argument("--height", type=int, default=192)
@@ -149,7 +171,7 @@ def _synth(args: argparse.Namespace) -> None:
     root = synthesize(
         scene=args.scene, out=args.out, sequences=args.sequences, frames=args.frames,
         height=args.height, width=args.width, seed=args.seed, device=args.device,
-        layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=True,
+        layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=not args.quiet,
     )
     print(f"wrote {args.scene} dataset to {root}")
 
@@ -159,8 +181,11 @@ def _train(args: argparse.Namespace) -> None:
     from depthstream.training.run import train_experiment
 
     cfg = load_config(args.config, args.overrides)
+    if args.quiet:
+        cfg.train.progress = False
     run_dir = train_experiment(cfg, resume=args.resume)
     print(f"run written to {run_dir} (config.yaml, last.pt, best.pt, metrics.json, tb/)")
+    _report_hint(run_dir, args.report)
 
 
 def _evaluate(args: argparse.Namespace) -> None:
@@ -181,11 +206,15 @@ def _evaluate(args: argparse.Namespace) -> None:
         split=args.split,
     )
     entries = layout.split(args.split)
+    from depthstream.report import FrameCollector
+
+    collector = FrameCollector()  # worst frames and a frame strip for the HTML report
+    progress = not args.quiet
     if predictor.output == "stereo_disparity":
         from depthstream.evaluation.stereo import evaluate_stereo
 
         # each image's own focal length and baseline turn the disparity into depth
-        report = evaluate_stereo(predictor, layout, entries, cfg, post_process=args.post_process, progress=True)
+        report = evaluate_stereo(predictor, layout, entries, cfg, post_process=args.post_process, progress=progress)
     elif args.online or predictor.stateful:
         from depthstream.inference.streaming import Streamer
 
@@ -194,11 +223,13 @@ def _evaluate(args: argparse.Namespace) -> None:
         frames: dict[str, set[int]] = {}
         for e in entries:
             frames.setdefault(e.sequence, set()).add(e.frame)
-        report = evaluate_online(streamer.step, streamer.reset, layout, sequences, cfg, frames, progress=True)
+        report = evaluate_online(streamer.step, streamer.reset, layout, sequences, cfg, frames, progress=progress,
+                                 on_frame=collector)
     else:
-        report = evaluate_offline(predictor.predict, layout, entries, cfg, progress=True)
+        report = evaluate_offline(predictor.predict, layout, entries, cfg, progress=progress, on_frame=collector)
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"eval_{args.split}"
-    write_report(report, out)
+    write_report(report, out, protocol=_protocol(args, cfg, predictor))
+    collector.write(out)
     print(report.markdown())
     print(f"metrics written to {report.json_path} and {report.markdown_path}")
     if args.ncc or args.pose:
@@ -220,13 +251,38 @@ def _evaluate(args: argparse.Namespace) -> None:
                 print(f"{sequence}: ATE {pose.ate_mean:.4f} ± {pose.ate_std:.4f}, RE {pose.re_mean:.4f} rad")
         (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))
         print(f"NCC / pose metrics and TUM trajectories written to {out}")
+    _report_hint(out, args.report)
+
+
+def _protocol(args: argparse.Namespace, cfg, predictor) -> dict:
+    """What ``metrics.json`` records of the protocol (the report names it)."""
+    scared = args.format == "scared"
+    mode = "stereo" if predictor.output == "stereo_disparity" else (
+        "online" if args.online or predictor.stateful else "offline")
+    return {
+        "name": "SCARED (AF-SfMLearner)" if scared else "Eigen (monodepth2)",
+        "format": args.format, "split": cfg.split, "crop": cfg.crop, "min_depth": cfg.min_depth,
+        "max_depth": cfg.max_depth, "median_scaling": cfg.median_scaling, "post_process": cfg.post_process,
+        "depth_source": args.depth_source, "mode": mode,
+    }
+
+
+def _report_hint(folder: Path, write: bool) -> None:
+    """Write ``<folder>/report.html`` (``--report``) or print the command that writes it."""
+    if write:
+        from depthstream.report import write_html_report
+
+        print(f"report written to {write_html_report(folder)}")
+    else:
+        print(f"HTML report: depthstream report {folder}")
 
 
 def _predict(args: argparse.Namespace) -> None:
     from depthstream.inference.predictor import DepthPredictor, predict_path
 
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
-    outputs = predict_path(predictor, args.input, args.out, raw_format=args.raw, video_fps=args.fps)
+    outputs = predict_path(predictor, args.input, args.out, raw_format=args.raw, video_fps=args.fps,
+                           progress=not args.quiet)
     where = outputs.video or (outputs.colour[0].parent if outputs.colour else outputs.raw[0].parent)
     print(f"wrote {len(outputs.raw)} depth map(s): colour-mapped to {where}, raw ({args.raw}) to {outputs.raw[0].parent}")
 
@@ -270,12 +326,13 @@ def _reconstruct(args: argparse.Namespace) -> None:
     outputs = reconstruct_from_layout(
         layout, sequence, args.out, use_gt_depth=args.gt_depth, use_gt_pose=args.gt_pose,
         depth_fn=depth_fn, pose_fn=pose_fn, frame_range=frame_range, stride=args.stride,
-        voxel_size=args.voxel_size, max_depth=args.max_depth, device=args.device,
+        voxel_size=args.voxel_size, max_depth=args.max_depth, device=args.device, progress=not args.quiet,
     )
     print(
         f"fused {outputs.num_frames} frames of {sequence} ({outputs.num_faces} faces, voxel {outputs.voxel_size:.4g}); "
         f"wrote {outputs.mesh}, {outputs.point_cloud}, {outputs.trajectory}, {outputs.preview}"
     )
+    _report_hint(Path(args.out), args.report)
 
 
 def _export(args: argparse.Namespace) -> None:
@@ -287,6 +344,28 @@ def _export(args: argparse.Namespace) -> None:
     width = args.width or predictor.input_size[1]
     path = export_onnx(predictor.model, args.out, height, width)
     print(f"wrote {path} (input 'image' 1x3x{height}x{width}; output 'depth')")
+
+
+def _report(args: argparse.Namespace) -> None:
+    from depthstream.report import write_html_report
+
+    print(f"report written to {write_html_report(args.folder, args.out, title=args.title)}")
+
+
+def _plot(args: argparse.Namespace) -> None:
+    from depthstream.viz.curves import load_history, plot_learning_curves
+
+    runs = {}
+    for run in args.runs:
+        label = Path(run).resolve().name if Path(run).is_dir() else Path(run).resolve().parent.name
+        runs[label if label not in runs else str(run)] = load_history(run)
+    if args.out:
+        out = Path(args.out)
+    elif len(args.runs) == 1:
+        out = (Path(args.runs[0]) if Path(args.runs[0]).is_dir() else Path(args.runs[0]).parent) / "learning_curves.png"
+    else:
+        out = Path("learning_curves.png")
+    print(f"learning curves written to {plot_learning_curves(runs, out, metric=args.metric)}")
 
 
 def _benchmark(args: argparse.Namespace) -> None:
@@ -310,6 +389,8 @@ COMMANDS = {
     "export": _export,
     "benchmark": _benchmark,
     "quickstart": _quickstart,
+    "report": _report,
+    "plot": _plot,
 }
 
 
@@ -325,6 +406,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``depthstream`` console script."""
     args = _parser().parse_args(argv)
+    quiet_before = os.environ.get("TQDM_DISABLE")
+    if getattr(args, "quiet", False):
+        os.environ["TQDM_DISABLE"] = "1"  # tqdm reads it as the default of disable=; covers every bar
     try:
         COMMANDS[args.command](args)
     except _user_errors() as err:
@@ -336,6 +420,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"depthstream {args.command}: interrupted; a training run resumes with --resume.", file=sys.stderr)
         return 130
+    finally:
+        if getattr(args, "quiet", False):  # main() may run in-process (tests): leave the environment as found
+            if quiet_before is None:
+                os.environ.pop("TQDM_DISABLE", None)
+            else:
+                os.environ["TQDM_DISABLE"] = quiet_before
     return 0
 
 
