@@ -114,6 +114,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=10.0, help="frame rate of a written video")
     p.add_argument("--post-process", action="store_true", help="Godard's flip averaging of the prediction")
     p.add_argument("--device", default="auto")
+    p.add_argument("--rerun", metavar="FILE.rrd", default=None,
+                   help="also stream image, depth, colour-mapped depth, point cloud and camera pose into a Rerun recording")
+    p.add_argument("--rerun-spawn", action="store_true", help="stream into a Rerun viewer started for it (instead of a file)")
+    p.add_argument("--intrinsics", default=None,
+                   help="fx,fy,cx,cy at the input resolution for --rerun's point cloud (default: monodepth2's KITTI 0.58 W, 1.92 H)")
 
     p = add("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.")
     p.add_argument("checkpoint", nargs="?", help="trained model (omit with --gt-depth --gt-pose)")
@@ -280,11 +285,41 @@ def _report_hint(folder: Path, write: bool) -> None:
 def _predict(args: argparse.Namespace) -> None:
     from depthstream.inference.predictor import DepthPredictor, predict_path
 
+    rerun = args.rerun or args.rerun_spawn
+    if rerun:  # check the Rerun options before any model is loaded
+        from depthstream.inference.rerun_stream import parse_intrinsics
+
+        if args.rerun and args.rerun_spawn:
+            raise ValueError("give --rerun FILE.rrd or --rerun-spawn, not both.")
+        if args.rerun and not args.rerun.endswith(".rrd"):
+            raise ValueError(f"--rerun writes a Rerun recording: give a .rrd file, got '{args.rerun}'.")
+        intrinsics = parse_intrinsics(args.intrinsics) if args.intrinsics else None
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
-    outputs = predict_path(predictor, args.input, args.out, raw_format=args.raw, video_fps=args.fps,
-                           progress=not args.quiet)
+    logger = _rerun_logger(args, intrinsics) if rerun else None
+    try:
+        outputs = predict_path(predictor, args.input, args.out, raw_format=args.raw, video_fps=args.fps,
+                               progress=not args.quiet, on_frame=logger)
+    finally:
+        if logger is not None:
+            logger.close()
+    if logger is not None:
+        print(f"streamed {logger.frames} frame(s) to Rerun ({'viewer' if args.rerun_spawn else args.rerun})")
     where = outputs.video or (outputs.colour[0].parent if outputs.colour else outputs.raw[0].parent)
     print(f"wrote {len(outputs.raw)} depth map(s): colour-mapped to {where}, raw ({args.raw}) to {outputs.raw[0].parent}")
+
+
+def _rerun_logger(args: argparse.Namespace, intrinsics):
+    """The Rerun logger of ``predict --rerun`` / ``--rerun-spawn``, with the pose network when the checkpoint has one."""
+    from depthstream.inference.rerun_stream import RerunLogger
+
+    pose_fn = None
+    try:
+        from depthstream.inference.pose import PosePredictor
+
+        pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
+    except ValueError as err:
+        print(f"Rerun: camera pose fixed at the first camera ({err})", file=sys.stderr)
+    return RerunLogger("spawn" if args.rerun_spawn else args.rerun, intrinsics=intrinsics, pose_fn=pose_fn)
 
 
 def _reconstruct(args: argparse.Namespace) -> None:

@@ -15,7 +15,7 @@ inverse depth of a depth network.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -265,6 +265,7 @@ def predict_path(
     raw_format: str = "npy",
     video_fps: float = 10.0,
     progress: bool = True,
+    on_frame: Callable[[str, np.ndarray, np.ndarray], None] | None = None,
 ) -> PredictionOutputs:
     """Predict depth for an image, a folder or a video and write the results.
 
@@ -272,7 +273,8 @@ def predict_path(
     PNG per frame (``<name>_depth.png``) — or, for a video, one MP4 of input beside depth —
     and the raw metric depth per frame as ``.npy`` (float32) or 16-bit PNG (depth × 256,
     the KITTI convention). Recurrent models stream a video or folder frame by frame
-    carrying their state.
+    carrying their state. ``on_frame(name, rgb, depth)``, when given, sees every frame
+    (e.g. :class:`~depthstream.inference.rerun_stream.RerunLogger`).
     """
     from depthstream.viz import colorize_depth, side_by_side, write_depth_png16, write_video
 
@@ -298,6 +300,8 @@ def predict_path(
     video_frames: list[np.ndarray] = []
     for name, rgb in frames:
         depth = step(rgb)
+        if on_frame is not None:
+            on_frame(name, rgb, depth)
         colour = colorize_depth(depth)
         if is_video:
             video_frames.append(side_by_side([rgb, colour]))
