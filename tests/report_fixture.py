@@ -61,8 +61,11 @@ def build_run(root: Path) -> Path:
     rng = np.random.default_rng(0)
     steps = iter(range(len(rel)))
 
-    def pose_fn(previous, current):  # the GT motion, translation scaled by 0.5 and jittered
+    def pose_fn(previous, current):  # the GT motion, translation scaled by 0.5, both jittered
         T = rel[next(steps)].copy()
+        angle = rng.normal(0, 0.02)
+        c, s_ = np.cos(angle), np.sin(angle)
+        T[:3, :3] = T[:3, :3] @ np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]])
         T[:3, 3] = 0.5 * T[:3, 3] + rng.normal(0, 0.05, 3)
         return T
 

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 from PIL import Image
-from report_fixture import HISTORY
 
 from depthstream.cli import main
 from depthstream.viz.curves import curve, curve_keys, load_history, plot_learning_curves
+from report_fixture import HISTORY
 
 
 def _run(tmp_path, name, history):

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from report_fixture import HISTORY, build_run
 
 from depthstream.cli import main
 from depthstream.evaluation.metrics import METRIC_NAMES
@@ -22,6 +21,7 @@ from depthstream.report import write_html_report
 from depthstream.report.figures import align_like_snippet_ate, decimate, trajectory_data
 from depthstream.report.frames import FrameCollector
 from depthstream.report.sources import baseline_rows, find_sources
+from report_fixture import HISTORY, build_run
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
@@ -253,12 +253,44 @@ def _save_screenshot(driver, path: Path) -> None:
 
     from PIL import Image
 
-    height = driver.execute_script("return document.body.scrollHeight")
-    driver.set_window_size(1300, height + 40)
-    time.sleep(1.5)
-    image = Image.open(BytesIO(driver.get_screenshot_as_png())).convert("RGB")
+    import base64
+
+    width, height = driver.execute_script(
+        "return [document.documentElement.scrollWidth, document.documentElement.scrollHeight]")
+    driver.execute_script("window.scrollTo(0, 0)")
+    shot = driver.execute_cdp_cmd("Page.captureScreenshot", {
+        "format": "png", "captureBeyondViewport": True,
+        "clip": {"x": 0, "y": 0, "width": width, "height": height, "scale": 1}})
+    image = Image.open(BytesIO(base64.b64decode(shot["data"]))).convert("RGB")
     image = image.resize((900, round(image.height * 900 / image.width)), Image.LANCZOS)
     image.quantize(128).save(path, optimize=True)
     assert path.stat().st_size > 10_000
     if os.environ.get("DEPTHSTREAM_UPDATE_SCREENSHOT") == "1":
         shutil.copyfile(path, SCREENSHOT)
+
+
+def test_cli_evaluate_and_reconstruct_write_their_reports(run_dir, tmp_path, capsys):
+    from depthstream.training.checkpoint import save_checkpoint
+    from test_streaming import _model
+
+    save_checkpoint(_model(bottleneck="identity").checkpoint_payload() | {"input_size": [64, 96]}, tmp_path / "m.pt")
+    data = run_dir.parent / "scared"
+    ev = tmp_path / "ev"
+    assert main(["evaluate", str(tmp_path / "m.pt"), "--data", str(data), "--format", "scared", "--out", str(ev),
+                 "--device", "cpu", "--report", "--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert f"report written to {ev / 'report.html'}" in captured.out
+    assert "img/s" not in captured.err  # --quiet: no progress bar
+    metrics = json.loads((ev / "metrics.json").read_text())
+    assert metrics["protocol"]["name"] == "SCARED (AF-SfMLearner)" and metrics["protocol"]["median_scaling"] is True
+    assert metrics["protocol"]["max_depth"] == 150.0 and metrics["protocol"]["crop"] == "none"
+    assert len(json.loads((ev / "per_frame.json").read_text())) == metrics["all"]["count"]
+    manifest = json.loads((ev / "report_frames" / "manifest.json").read_text())
+    assert len(manifest["worst"]) == min(4, metrics["all"]["count"])
+    assert [w["abs_rel"] for w in manifest["worst"]] == sorted((w["abs_rel"] for w in manifest["worst"]), reverse=True)
+    assert "per-image median scaling" in (ev / "report.html").read_text()
+
+    recon = tmp_path / "recon"
+    assert main(["reconstruct", "--data", str(data), "--format", "scared", "--gt-depth", "--gt-pose", "--out", str(recon),
+                 "--max-frames", "3", "--quiet"]) == 0
+    assert f"HTML report: depthstream report {recon}" in capsys.readouterr().out

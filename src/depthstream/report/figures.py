@@ -168,7 +168,7 @@ def scene_figure(points: Path | None, mesh: Path | None, trajectory: Path | None
             vc = getattr(getattr(m, "visual", None), "vertex_colors", None)
             fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=faces[:, 0], j=faces[:, 1], k=faces[:, 2],
                                     vertexcolor=None if vc is None else np.asarray(vc)[:, :3], name="mesh",
-                                    showlegend=True, flatshading=False))
+                                    showlegend=True, flatshading=False, lighting={"ambient": 0.85, "diffuse": 0.5}))
             shown_mesh = True
     if points is not None:
         cloud = _load_ply(points)
@@ -187,9 +187,10 @@ def scene_figure(points: Path | None, mesh: Path | None, trajectory: Path | None
                                    line={"color": CAMERA_PATH_COLOUR, "width": 6},
                                    marker={"size": 3, "color": CAMERA_PATH_COLOUR}))
     hidden = {"visible": False}
-    # cameras look along +z with y down: view from behind and above the first camera
+    # cameras look along +z with y down: view from above, beside and behind the first camera
     fig.update_layout(height=560, margin={"t": 10, "b": 10, "l": 10, "r": 10},
                       scene={"xaxis": hidden, "yaxis": hidden, "zaxis": hidden, "aspectmode": "data",
-                             "camera": {"up": {"x": 0, "y": -1, "z": 0}, "eye": {"x": 0.3, "y": -0.8, "z": -1.6}}})
+                             "camera": {"up": {"x": 0, "y": -1, "z": 0}, "eye": {"x": 2.0, "y": -1.7, "z": -2.0},
+                                        "projection": {"type": "orthographic"}}})
     return fig
 
