@@ -249,11 +249,10 @@ def test_report_renders_in_chromium(run_dir, report_html):
 
 def _save_screenshot(driver, path: Path) -> None:
     """The whole page, 900 px wide, 128-colour PNG; copied to docs/ with DEPTHSTREAM_UPDATE_SCREENSHOT=1."""
+    import base64
     from io import BytesIO
 
     from PIL import Image
-
-    import base64
 
     width, height = driver.execute_script(
         "return [document.documentElement.scrollWidth, document.documentElement.scrollHeight]")

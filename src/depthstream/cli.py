@@ -246,12 +246,12 @@ def _evaluate(args: argparse.Namespace) -> None:
         pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
         extra: dict = {}
         if args.ncc:
-            extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries)
+            extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries, progress=progress)
             print("NCC per sequence: " + ", ".join(f"{k}: {v:.4f}" for k, v in extra["ncc"].items()))
         if args.pose:
             extra["pose"] = {}
             for sequence in sorted({e.sequence for e in entries}):
-                pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out)
+                pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out, progress=progress)
                 extra["pose"][sequence] = {"ate_mean": pose.ate_mean, "ate_std": pose.ate_std, "re_mean": pose.re_mean}
                 print(f"{sequence}: ATE {pose.ate_mean:.4f} ± {pose.ate_std:.4f}, RE {pose.re_mean:.4f} rad")
         (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))

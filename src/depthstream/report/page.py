@@ -50,9 +50,11 @@ class _Page:
         self.count = 0
 
     def add(self, text: str) -> None:
+        """Append an HTML fragment."""
         self.parts.append(text)
 
     def plot(self, fig, three_d: bool = False) -> None:
+        """Append a Plotly figure (without its bundle) in a ``div.ds-plot`` / ``div.ds-3d``."""
         self.count += 1
         div_id = f"plot{self.count}"
         inner = fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id,
