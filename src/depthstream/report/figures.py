@@ -146,19 +146,33 @@ def _load_ply(path: Path):
         raise ValueError(f"'{path}' could not be read as PLY ({err}).") from None
 
 
+def _typed(array: np.ndarray) -> dict:
+    """A float32 / int32 array as plotly.js's base64 typed-array spec ``{"dtype", "bdata"}``
+    (what ``Figure.to_json`` writes for numpy arrays; ~4 bytes a value instead of ~20 as JSON text)."""
+    import base64
+
+    a = np.ascontiguousarray(array, dtype=np.int32 if np.issubdtype(np.asarray(array).dtype, np.integer) else np.float32)
+    return {"dtype": "i4" if a.dtype == np.int32 else "f4", "bdata": base64.b64encode(a.tobytes()).decode("ascii")}
+
+
 def _rgb_strings(colors: np.ndarray | None, n: int) -> list[str] | str:
+    """``"#rrggbb"`` per row of ``(n, 3+)`` uint8 colours (one default blue without them)."""
     if colors is None or len(colors) != n:
         return "#3070b0"
-    c = np.asarray(colors)[:, :3].astype(int)
-    return [f"rgb({r},{g},{b})" for r, g, b in c]
+    c = np.asarray(colors)[:, :3].astype(np.uint32)
+    packed = (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
+    return [f"#{v:06x}" for v in packed.tolist()]
 
 
-def scene_figure(points: Path | None, mesh: Path | None, trajectory: Path | None):
+def scene_figure(points: Path | None, mesh: Path | None, trajectory: Path | None) -> dict:
     """An orbit / zoom 3D view: the mesh (when small enough), the point cloud decimated to
     :data:`MAX_POINTS_3D` and the camera path in :data:`CAMERA_PATH_COLOUR`; axes hidden so
-    that everything drawn is data."""
-    go = _go()
-    fig = go.Figure()
+    that everything drawn is data.
+
+    Returned as a plain Plotly figure dict (``{"data": [...], "layout": {...}}``), written
+    without validation: validating 40 k per-point colours costs seconds and adds nothing.
+    """
+    traces: list[dict] = []
     shown_mesh = False
     if mesh is not None:
         m = _load_ply(mesh)
@@ -166,9 +180,13 @@ def scene_figure(points: Path | None, mesh: Path | None, trajectory: Path | None
         if 0 < len(faces) <= MAX_FACES_3D:
             v = np.asarray(m.vertices)
             vc = getattr(getattr(m, "visual", None), "vertex_colors", None)
-            fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=faces[:, 0], j=faces[:, 1], k=faces[:, 2],
-                                    vertexcolor=None if vc is None else np.asarray(vc)[:, :3], name="mesh",
-                                    showlegend=True, flatshading=False, lighting={"ambient": 0.85, "diffuse": 0.5}))
+            trace = {"type": "mesh3d", "x": _typed(v[:, 0]), "y": _typed(v[:, 1]), "z": _typed(v[:, 2]),
+                     "i": _typed(faces[:, 0]), "j": _typed(faces[:, 1]), "k": _typed(faces[:, 2]),
+                     "name": "mesh", "showlegend": True,
+                     "flatshading": False, "lighting": {"ambient": 0.85, "diffuse": 0.5}}
+            if vc is not None and len(vc) == len(v):
+                trace["vertexcolor"] = _rgb_strings(np.asarray(vc), len(v))
+            traces.append(trace)
             shown_mesh = True
     if points is not None:
         cloud = _load_ply(points)
@@ -176,21 +194,21 @@ def scene_figure(points: Path | None, mesh: Path | None, trajectory: Path | None
         keep = decimate(len(p), MAX_POINTS_3D)
         colors = getattr(cloud, "colors", None)
         colors = None if colors is None or len(colors) != len(p) else np.asarray(colors)[keep]
-        fig.add_trace(go.Scatter3d(x=p[keep, 0], y=p[keep, 1], z=p[keep, 2], mode="markers",
-                                   marker={"size": 1.5, "color": _rgb_strings(colors, len(keep))},
-                                   name=f"points ({len(keep)} of {len(p)})",
-                                   visible="legendonly" if shown_mesh else True))
+        traces.append({"type": "scatter3d", "x": _typed(p[keep, 0]), "y": _typed(p[keep, 1]), "z": _typed(p[keep, 2]),
+                       "mode": "markers",
+                       "marker": {"size": 1.5, "color": _rgb_strings(colors, len(keep))},
+                       "name": f"points ({len(keep)} of {len(p)})", "visible": "legendonly" if shown_mesh else True})
     if trajectory is not None:
         _, poses = read_tum(trajectory)
         c = poses[:, :3, 3].numpy()
-        fig.add_trace(go.Scatter3d(x=c[:, 0], y=c[:, 1], z=c[:, 2], mode="lines+markers", name="camera path",
-                                   line={"color": CAMERA_PATH_COLOUR, "width": 6},
-                                   marker={"size": 3, "color": CAMERA_PATH_COLOUR}))
+        traces.append({"type": "scatter3d", "x": c[:, 0].tolist(), "y": c[:, 1].tolist(), "z": c[:, 2].tolist(),
+                       "mode": "lines+markers",
+                       "name": "camera path", "line": {"color": CAMERA_PATH_COLOUR, "width": 6},
+                       "marker": {"size": 3, "color": CAMERA_PATH_COLOUR}})
     hidden = {"visible": False}
     # cameras look along +z with y down: view from above, beside and behind the first camera
-    fig.update_layout(height=560, margin={"t": 10, "b": 10, "l": 10, "r": 10},
-                      scene={"xaxis": hidden, "yaxis": hidden, "zaxis": hidden, "aspectmode": "data",
-                             "camera": {"up": {"x": 0, "y": -1, "z": 0}, "eye": {"x": 2.0, "y": -1.7, "z": -2.0},
-                                        "projection": {"type": "orthographic"}}})
-    return fig
-
+    layout = {"height": 560, "margin": {"t": 10, "b": 10, "l": 10, "r": 10},
+              "scene": {"xaxis": hidden, "yaxis": hidden, "zaxis": hidden, "aspectmode": "data",
+                        "camera": {"up": {"x": 0, "y": -1, "z": 0}, "eye": {"x": 2.0, "y": -1.7, "z": -2.0},
+                                   "projection": {"type": "orthographic"}}}}
+    return {"data": traces, "layout": layout}

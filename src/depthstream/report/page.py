@@ -54,10 +54,12 @@ class _Page:
         self.parts.append(text)
 
     def plot(self, fig, three_d: bool = False) -> None:
-        """Append a Plotly figure (without its bundle) in a ``div.ds-plot`` / ``div.ds-3d``."""
+        """Append a Plotly figure or figure dict (without its bundle) in a ``div.ds-plot`` / ``div.ds-3d``."""
         self.count += 1
         div_id = f"plot{self.count}"
-        inner = fig.to_html(full_html=False, include_plotlyjs=False, div_id=div_id,
+        import plotly.io as pio
+
+        inner = pio.to_html(fig, validate=False, full_html=False, include_plotlyjs=False, div_id=div_id,
                             config={"displaylogo": False, "responsive": True})
         self.add(f'<div class="{"ds-3d" if three_d else "ds-plot"}" data-plot="{div_id}">{inner}</div>')
 
