@@ -293,3 +293,25 @@ def test_cli_evaluate_and_reconstruct_write_their_reports(run_dir, tmp_path, cap
     assert main(["reconstruct", "--data", str(data), "--format", "scared", "--gt-depth", "--gt-pose", "--out", str(recon),
                  "--max-frames", "3", "--quiet"]) == 0
     assert f"HTML report: depthstream report {recon}" in capsys.readouterr().out
+
+
+def test_scene_figure_holds_the_decimated_cloud_the_mesh_and_the_camera_path(run_dir):
+    import base64
+
+    import trimesh
+
+    from depthstream.report.figures import MAX_POINTS_3D, scene_figure
+
+    rec = run_dir / "recon"
+    fig = scene_figure(rec / "points.ply", rec / "mesh.ply", rec / "trajectory.txt")
+    mesh, cloud, path = fig["data"]
+    decode = lambda t: np.frombuffer(base64.b64decode(t["bdata"]), {"f4": np.float32, "i4": np.int32}[t["dtype"]])  # noqa: E731
+    m = trimesh.load(rec / "mesh.ply", process=False)
+    assert np.array_equal(decode(mesh["x"]), m.vertices[:, 0].astype(np.float32))
+    assert np.array_equal(decode(mesh["k"]), m.faces[:, 2])
+    points = trimesh.load(rec / "points.ply").vertices
+    shown = np.stack([decode(cloud[a]) for a in "xyz"], axis=1)
+    assert len(shown) == min(len(points), MAX_POINTS_3D) and len(cloud["marker"]["color"]) == len(shown)
+    assert np.isin(shown[:, 0], points[:, 0].astype(np.float32)).all()  # a subset, not resampled
+    _, poses = read_tum(rec / "trajectory.txt")
+    assert np.allclose(path["x"], poses[:, 0, 3].numpy()) and np.allclose(path["z"], poses[:, 2, 3].numpy())
