@@ -274,6 +274,8 @@ def _protocol(args: argparse.Namespace, cfg, predictor) -> dict:
 
 def _report_hint(folder: Path, write: bool) -> None:
     """Write ``<folder>/report.html`` (``--report``) or print the command that writes it."""
+    if os.environ.get("RANK", "0") != "0":  # under torchrun only rank 0 writes (and says so)
+        return
     if write:
         from depthstream.report import write_html_report
 
