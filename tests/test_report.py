@@ -20,6 +20,7 @@ from depthstream.evaluation.trajectory import compute_ate, read_tum, relative_po
 from depthstream.report import write_html_report
 from depthstream.report.figures import align_like_snippet_ate, decimate, trajectory_data
 from depthstream.report.frames import FrameCollector
+from depthstream.report.page import POSE_COLUMNS
 from depthstream.report.sources import baseline_rows, find_sources
 from report_fixture import HISTORY, build_run
 
@@ -186,7 +187,7 @@ def _expected_cells(run_dir: Path) -> dict[str, float]:
     for name, b in metrics["baselines"].items():
         cells.update({f"eval0.baseline:{name}.{k}": b["all"][k] for k in keys if k in b["all"]})
     for seq, p in json.loads((ev / "self_supervised.json").read_text())["pose"].items():
-        cells.update({f"eval0.pose.{seq}.{k}": v for k, v in p.items()})
+        cells.update({f"eval0.pose.{seq}.{k}": p[k] for k in POSE_COLUMNS})
     return cells
 
 

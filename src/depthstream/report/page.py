@@ -41,6 +41,9 @@ document.querySelectorAll('.ds-scrubber').forEach(function (box) {
 });
 """
 
+# the pose numbers shown, in evaluate_pose's PoseReport.as_dict() names
+POSE_COLUMNS = ("snippet_ate_mean", "snippet_ate_std", "snippet_re_mean", "snippet_re_std", "trajectory_ate")
+
 
 class _Page:
     """Accumulates sections and gives every plot a unique id."""
@@ -112,11 +115,11 @@ def _self_supervised_section(page: _Page, ev: Evaluation, table: str) -> None:
         for seq, p in extra["pose"].items():
             tds = "".join(
                 f'<td data-key="{table}.pose.{_esc(seq)}.{k}" data-value="{float(p[k])!r}">{p[k]:.4f}</td>'
-                for k in ("snippet_ate_mean", "snippet_ate_std", "snippet_re_mean", "trajectory_ate") if k in p
+                for k in POSE_COLUMNS if k in p
             )
             rows.append(f"<tr><td>{_esc(seq)}</td>{tds}</tr>")
         page.add('<h3>Pose (5-frame snippets, AF-SfMLearner protocol)</h3><table class="metrics"><tr><th>sequence</th>'
-                 f'<th>snippet ATE mean</th><th>snippet ATE std</th><th>snippet RE mean (rad)</th><th>trajectory ATE</th></tr>{"".join(rows)}</table>')
+                 f'<th>snippet ATE mean</th><th>snippet ATE std</th><th>snippet RE mean (rad)</th><th>snippet RE std (rad)</th><th>trajectory ATE</th></tr>{"".join(rows)}</table>')
     for seq, (gt, pred) in ev.trajectories.items():
         page.add(f"<h3>Trajectory {_esc(seq)}</h3><p class='note'>prediction aligned to the ground truth as the "
                  "snippet ATE aligns each snippet: first positions coincide, one least-squares scale.</p>")
