@@ -106,15 +106,25 @@ def test_velodyne_to_depth_by_hand():
         ],
         dtype=np.float32,
     )
-    exact = velodyne_to_depth(points, P, np.eye(3), T, (40, 100), matlab_offset=False)
+    exact = velodyne_to_depth(
+        points, P, np.eye(3), T, (40, 100), matlab_offset=False, depth="camera_z", duplicates="nearest"
+    )
     expected = np.zeros((40, 100), dtype=np.float32)
     expected[20, 50] = 5.0
     expected[15, 60] = 10.0
     np.testing.assert_allclose(exact, expected, atol=2e-6)
-    matlab = velodyne_to_depth(points, P, np.eye(3), T, (40, 100))
+    matlab = velodyne_to_depth(points, P, np.eye(3), T, (40, 100), depth="camera_z", duplicates="nearest")
     np.testing.assert_allclose(matlab[19, 49], 5.0, atol=2e-6)
     np.testing.assert_allclose(matlab[14, 59], 10.0, atol=2e-6)
     assert (matlab > 0).sum() == 2
+    # forward distance (monodepth2's vel_depth=True): the velodyne x, 0.27 m more than camera z
+    forward = velodyne_to_depth(points, P, np.eye(3), T, (40, 100), duplicates="nearest")
+    np.testing.assert_allclose(forward[[19, 14], [49, 59]], [5.27, 10.27], atol=2e-6)
+    # monodepth2 keeps the point behind the camera (velodyne x = 0.1 >= 0, camera z < 0): it
+    # projects to pixel (50, 20) too and, being the smallest, wins there
+    md2 = velodyne_to_depth(points, P, np.eye(3), T, (40, 100))
+    np.testing.assert_allclose(md2[[19, 14], [49, 59]], [0.1, 10.27], atol=2e-6)
+    assert (md2 > 0).sum() == 2
 
 
 def test_velodyne_nearest_point_is_per_pixel_not_monodepth2_sub2ind():
@@ -127,9 +137,12 @@ def test_velodyne_nearest_point_is_per_pixel_not_monodepth2_sub2ind():
         return [z, -u * z / 100, -v * z / 100, 0.0]
 
     points = np.array([velo_point(99, 5, 10.0), velo_point(0, 6, 5.0)], dtype=np.float32)
-    depth = velodyne_to_depth(points, P, np.eye(3), T, (10, 100), matlab_offset=False)
+    depth = velodyne_to_depth(points, P, np.eye(3), T, (10, 100), matlab_offset=False, duplicates="nearest")
     assert depth[5, 99] == pytest.approx(10.0, rel=1e-6)
     assert depth[6, 0] == pytest.approx(5.0, rel=1e-6)
+    # monodepth2's rule (the default): the collision gives the first point's pixel the minimum
+    md2 = velodyne_to_depth(points, P, np.eye(3), T, (10, 100), matlab_offset=False)
+    assert md2[5, 99] == pytest.approx(5.0, rel=1e-6) and md2[6, 0] == pytest.approx(5.0, rel=1e-6)
 
 
 def test_kitti_raw_layout_reads_images_depth_poses_and_splits(tmp_path):
@@ -153,8 +166,12 @@ def test_kitti_raw_layout_reads_images_depth_poses_and_splits(tmp_path):
     assert layout.depth(DRIVE, 0).dtype == np.float32
     np.testing.assert_allclose(layout.pose(DRIVE, 1)[:3, 3], [2.0, 2.0, 3.0])
     np.testing.assert_array_equal(layout.pose(DRIVE, 1)[3], [0, 0, 0, 1])
+    # the devkit's 1-based P_rect: the 0-based principal point is one pixel up-left
     np.testing.assert_allclose(
-        layout.intrinsics(DRIVE, "r"), [[721.5377, 0, 609.5593], [0, 721.5377, 172.854], [0, 0, 1]]
+        layout.intrinsics(DRIVE, "r"), [[721.5377, 0, 608.5593], [0, 721.5377, 171.854], [0, 0, 1]]
+    )
+    np.testing.assert_allclose(
+        KittiRawLayout(tmp_path, pixel_convention="zero_based").intrinsics(DRIVE)[:2, 2], [609.5593, 172.854]
     )
     assert layout.split("train") == [SplitEntry(DRIVE, 1, "l"), SplitEntry(DRIVE, 2, "r")]
     assert layout.stereo(DRIVE).baseline == pytest.approx(0.532725, abs=1e-6)
@@ -182,8 +199,10 @@ def test_velodyne_depth_uses_s_rect_02_image_size(tmp_path):
     scan = tmp_path / DRIVE / "velodyne_points" / "data" / f"{0:010d}.bin"
     scan.parent.mkdir(parents=True)
     np.array([[10.0, 0.0, 0.0, 1.0], [-10.0, 0.0, 0.0, 1.0]], dtype=np.float32).tofile(scan)
-    depth = KittiRawLayout(tmp_path, depth_source="velodyne").depth(DRIVE, 0)
+    depth = KittiRawLayout(tmp_path, depth_source="velodyne", velodyne_depth="camera_z").depth(DRIVE, 0)
     assert depth.shape == (375, 1242) and (depth > 0).sum() == 1
+    forward = KittiRawLayout(tmp_path, depth_source="velodyne").depth(DRIVE, 0)  # vel_depth: velodyne x
+    assert forward.max() == 10.0 and ((forward > 0) == (depth > 0)).all()
     # camera 0 = R (10, 0, 0) + T; rectified z = row 3 of R_rect_00; plus P_rect_02[2, 3]
     cam0 = np.array(
         [

@@ -22,9 +22,11 @@ EPILOGS = {
   depthstream train --config configs/baseline_resnet18.yaml data.root=/data/kitti optim.lr=2e-4 train.epochs=10
   depthstream train --config configs/quickstart.yaml --resume          # continue from last.pt""",
     "evaluate": """examples:
-  depthstream evaluate runs/quickstart/best.pt --data data/kitti_synth
-  depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen --depth-source velodyne --crop garg
-  depthstream evaluate runs/x/best.pt --data /data/kitti --median-scaling    # self-supervised models""",
+  depthstream evaluate runs/quickstart/best.pt --data data/kitti_synth       # monodepth2's eigen protocol (LiDAR GT)
+  depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen
+  depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen_benchmark --protocol eigen_benchmark
+  depthstream evaluate runs/x/best.pt --data /data/kitti --gt camera-z --resize depth   # depthstream's older variant
+  depthstream evaluate runs/stereo/best.pt --data data/k/kitti_stereo2015 --format kitti_stereo2015   # + D1-all, EPE""",
     "predict": """examples:
   depthstream predict runs/quickstart/best.pt frame.png
   depthstream predict runs/quickstart/best.pt frames/ --raw png16
@@ -83,11 +85,26 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes"])
     p.add_argument("--split", default="test")
     p.add_argument("--split-dir", default=None, help="folder with <split>_files.txt (default: <data>/splits)")
-    p.add_argument("--depth-source", default="proj_depth", choices=["proj_depth", "velodyne", "dense"])
-    p.add_argument("--crop", default=None, choices=["garg", "eigen", "none"], help="default: garg (KITTI), none (SCARED)")
+    p.add_argument("--protocol", default="eigen", choices=["eigen", "eigen_benchmark"],
+                   help="kitti_raw: monodepth2's eval split; eigen: LiDAR GT (forward distance), Garg crop, "
+                        "min < gt < max; eigen_benchmark: proj_depth GT, gt > 0, no crop (default: eigen)")
+    p.add_argument("--depth-source", default=None, choices=["proj_depth", "velodyne", "dense"],
+                   help="kitti_raw ground truth (default: the protocol's)")
+    p.add_argument("--gt", default="forward", choices=["forward", "camera-z"],
+                   help="LiDAR GT depth: the scanner's forward distance (monodepth2's vel_depth) or the camera's z")
+    p.add_argument("--lidar-duplicates", default="monodepth2", choices=["monodepth2", "nearest"],
+                   help="points sharing a pixel: monodepth2's sub2ind rule, or each pixel's nearest point")
+    p.add_argument("--gt-mask", default=None, choices=["range", "positive"],
+                   help="scored GT pixels: min < gt < max, or gt > 0 (default: the protocol's)")
+    p.add_argument("--resize", default="disparity", choices=["disparity", "depth"],
+                   help="how the prediction is resized to the GT: its disparity, then inverted (monodepth2), or its depth")
+    p.add_argument("--crop", default=None, choices=["garg", "eigen", "none"],
+                   help="default: the protocol's for kitti_raw (eigen: garg), none for the other formats")
     p.add_argument("--min-depth", type=float, default=1e-3)
     p.add_argument("--max-depth", type=float, default=None, help="default: 80 (KITTI, metres), 150 (SCARED, mm)")
-    p.add_argument("--median-scaling", action="store_true", help="per-image median scaling (always on for SCARED, eq. 14)")
+    p.add_argument("--median-scaling", action=argparse.BooleanOptionalAction, default=None,
+                   help="per-image median scaling; default: on for checkpoints of scale-free objectives "
+                        "(monocular, endoscopic) and always for SCARED (eq. 14)")
     p.add_argument("--online", action="store_true", help="run whole test sequences frame by frame (recurrent models)")
     p.add_argument("--post-process", action="store_true", help="Godard's flip averaging of the prediction")
     p.add_argument("--ncc", action="store_true", help="also NCC between target and synthesised frames (self-supervised models)")
@@ -169,18 +186,38 @@ def _evaluate(args: argparse.Namespace) -> None:
     from depthstream.evaluation.runner import evaluate_offline, evaluate_online, write_report
     from depthstream.inference.predictor import DepthPredictor
 
+    from depthstream.evaluation.runner import PROTOCOLS, median_scaling_default, protocol_summary
+    from depthstream.training.checkpoint import load_checkpoint
+
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
-    layout = open_layout(args.format, args.data, depth_source=args.depth_source, split_dir=args.split_dir)
-    scared = args.format == "scared"
+    kitti_raw, scared = args.format == "kitti_raw", args.format == "scared"
+    protocol = PROTOCOLS[args.protocol] if kitti_raw else {"crop": "none", "gt_mask": "range"}
+    depth_source = args.depth_source or protocol.get("depth_source", "proj_depth")
+    lidar = {"velodyne_depth": args.gt.replace("-", "_"), "velodyne_duplicates": args.lidar_duplicates}
+    layout = open_layout(args.format, args.data, depth_source=depth_source, split_dir=args.split_dir, **(lidar if kitti_raw else {}))
+    median = args.median_scaling
+    if median is None:
+        median = median_scaling_default(load_checkpoint(args.checkpoint))
     cfg = EvalConfig(
         min_depth=args.min_depth,
         max_depth=args.max_depth if args.max_depth is not None else (150.0 if scared else 80.0),
-        crop=args.crop or ("none" if scared else "garg"),
-        median_scaling=args.median_scaling or scared,
+        crop=args.crop or protocol["crop"],
+        median_scaling=median or scared,
         post_process=args.post_process,
         split=args.split,
+        gt_mask=args.gt_mask or protocol["gt_mask"],
+        resize=args.resize,
     )
     entries = layout.split(args.split)
+    if kitti_raw and depth_source == "velodyne" and entries:
+        scan = layout.velodyne_path(entries[0].sequence, entries[0].frame)
+        if not scan.is_file():
+            raise ValueError(
+                f"the LiDAR scan '{scan}' is missing: the {args.protocol} protocol scores projected velodyne "
+                "scans; pass --protocol eigen_benchmark to score the proj_depth maps instead."
+            )
+    gt_name = {"velodyne": f"velodyne {args.gt} ({args.lidar_duplicates} duplicates)"}.get(depth_source, depth_source)
+    summary = protocol_summary(cfg, args.protocol if kitti_raw else args.format, gt=gt_name if kitti_raw else "layout depth")
     if predictor.output == "stereo_disparity":
         from depthstream.evaluation.stereo import evaluate_stereo
 
@@ -194,9 +231,11 @@ def _evaluate(args: argparse.Namespace) -> None:
         frames: dict[str, set[int]] = {}
         for e in entries:
             frames.setdefault(e.sequence, set()).add(e.frame)
-        report = evaluate_online(streamer.step, streamer.reset, layout, sequences, cfg, frames, progress=True)
+        step = _at_network_size(streamer.step, predictor.input_size)
+        report = evaluate_online(step, streamer.reset, layout, sequences, cfg, frames, progress=True)
     else:
-        report = evaluate_offline(predictor.predict, layout, entries, cfg, progress=True)
+        report = evaluate_offline(_at_network_size(predictor.predict, predictor.input_size), layout, entries, cfg, progress=True)
+    report.protocol = summary
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"eval_{args.split}"
     write_report(report, out)
     print(report.markdown())
@@ -220,6 +259,15 @@ def _evaluate(args: argparse.Namespace) -> None:
                 print(f"{sequence}: ATE {pose.ate_mean:.4f} ± {pose.ate_std:.4f}, RE {pose.re_mean:.4f} rad")
         (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))
         print(f"NCC / pose metrics and TUM trajectories written to {out}")
+
+
+def _at_network_size(predict, size: tuple[int, int]):
+    """``predict`` fed the image already resized to the network's ``size`` (the predictor's own
+    ``resize_to_network``), so it returns depth at the network's resolution and the evaluation
+    runner resizes it to the ground truth as its protocol says (monodepth2: the disparity)."""
+    from depthstream.inference.predictor import resize_to_network, to_tensor_image
+
+    return lambda image: predict(resize_to_network(to_tensor_image(image), size)[0])
 
 
 def _predict(args: argparse.Namespace) -> None:

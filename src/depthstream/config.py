@@ -146,6 +146,8 @@ class EvalConfig:
     post_process: bool = False  # Godard's flip averaging of the prediction
     split: str = "test"
     batch_size: int = 4
+    gt_mask: str = "range"  # range (min < gt < max, monodepth2 eigen) | positive (gt > 0, eigen_benchmark)
+    resize: str = "disparity"  # prediction -> GT size: disparity (monodepth2) | depth
 
 
 @dataclass
@@ -168,6 +170,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "objective.depth_loss": ("l1", "berhu", "l2"),
     "optim.schedule": ("exponential", "step", "constant"),
     "eval.crop": ("garg", "eigen", "none"),
+    "eval.gt_mask": ("range", "positive"),
+    "eval.resize": ("disparity", "depth"),
 }
 
 

@@ -3,7 +3,12 @@
 Follows monodepth2's ``evaluate_depth.py`` / ``compute_errors`` (Godard et al. 2019), which
 itself follows Eigen et al. (2014) and Garg et al. (2016):
 
-1. ``mask = (gt > min_depth) & (gt < max_depth)`` [``& crop``];
+0. the prediction, at the network's resolution, is resized to the ground truth's:
+   monodepth2 resizes the *disparity* (bilinear, ``cv2.resize``) and inverts it
+   (:func:`resize_prediction`, ``mode="disparity"``; ``mode="depth"`` resizes depth);
+1. ``mask = (gt > min_depth) & (gt < max_depth)`` [``& crop``] for the ``eigen`` split, or
+   ``mask = gt > 0`` for ``eigen_benchmark`` (``gt_mask="positive"``: GT beyond ``max_depth``
+   is kept and only the prediction is clamped);
 2. with median scaling (monocular self-supervision, endoscopic paper eq. 14):
    ``ratio = median(gt[mask]) / median(pred[mask])``, ``pred *= ratio``;
 3. clip the prediction to ``[min_depth, max_depth]`` (the recurrent paper's "we cap the
@@ -31,12 +36,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 
 METRIC_NAMES: tuple[str, ...] = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 # fractions (top, bottom, left, right) of the image height / width, as monodepth2
 GARG_CROP: tuple[float, float, float, float] = (0.40810811, 0.99189189, 0.03594771, 0.96405229)
 EIGEN_CROP: tuple[float, float, float, float] = (0.3324324, 0.91351351, 0.0359477, 0.96405229)
+#: Which ground-truth pixels count: ``range`` = ``min_depth < gt < max_depth`` (monodepth2's
+#: ``eigen`` split), ``positive`` = ``gt > 0`` (its ``eigen_benchmark`` split).
+GT_MASKS: tuple[str, ...] = ("range", "positive")
+#: How a prediction is resized to the ground truth: ``disparity`` (monodepth2) or ``depth``.
+RESIZE_MODES: tuple[str, ...] = ("disparity", "depth")
 
 
 class NoValidDepthError(ValueError):
@@ -102,6 +114,41 @@ def _resolve_crop(crop: Any, h: int, w: int) -> np.ndarray | None:
     return mask
 
 
+def resize_prediction(pred: Any, shape: tuple[int, int], mode: str = "disparity") -> np.ndarray:
+    """A predicted depth map resized to the ground truth's ``shape`` (bilinear, half-pixel centres).
+
+    ``mode="disparity"`` is monodepth2's ``evaluate_depth.py``: the disparity ``1 / depth`` is
+    resized with ``cv2.resize`` (``INTER_LINEAR``; here ``F.interpolate(align_corners=False)``,
+    the same sampling) and inverted. ``mode="depth"`` resizes the depth itself.
+
+    Args:
+        pred: ``(h, w)`` positive predicted depth (numpy array or tensor).
+        shape: ``(H, W)`` of the ground truth.
+
+    Returns:
+        ``(H, W)`` float32 depth; ``pred`` unchanged (as float32) when it already has ``shape``.
+    """
+    if mode not in RESIZE_MODES:
+        raise ValueError(f"resize must be one of {', '.join(RESIZE_MODES)}, got {mode!r}.")
+    x = torch.as_tensor(_as_numpy(pred, "pred"), dtype=torch.float32)
+    if tuple(x.shape) == tuple(shape):
+        return x.numpy()
+    if mode == "disparity":
+        x = 1.0 / x
+    x = F.interpolate(x[None, None], size=tuple(int(s) for s in shape), mode="bilinear", align_corners=False)[0, 0]
+    return (1.0 / x if mode == "disparity" else x).numpy()
+
+
+def gt_valid_mask(gt: np.ndarray, min_depth: float, max_depth: float, gt_mask: str = "range") -> np.ndarray:
+    """``(H, W)`` bool: the ground-truth pixels that are scored (see :data:`GT_MASKS`)."""
+    if gt_mask not in GT_MASKS:
+        raise ValueError(f"gt_mask must be one of {', '.join(GT_MASKS)}, got {gt_mask!r}.")
+    with np.errstate(invalid="ignore"):
+        if gt_mask == "positive":
+            return np.isfinite(gt) & (gt > 0)
+        return (gt > min_depth) & (gt < max_depth)
+
+
 def compute_errors(gt: np.ndarray, pred: np.ndarray) -> dict[str, float]:
     """The seven Eigen metrics on matching 1-D arrays of valid pixels (monodepth2 ``compute_errors``).
 
@@ -131,6 +178,7 @@ def compute_depth_metrics(
     max_depth: float = 80.0,
     median_scaling: bool = False,
     crop: str | np.ndarray | None = None,
+    gt_mask: str = "range",
 ) -> dict[str, float]:
     """Eigen depth metrics of ONE image, in monodepth2's order: mask by GT range, scale, clip.
 
@@ -143,6 +191,8 @@ def compute_depth_metrics(
         median_scaling: rescale the prediction by ``median(gt) / median(pred)`` over the valid
             pixels before clipping (monodepth2; endoscopic paper eq. 14).
         crop: ``"garg"``, ``"eigen"``, ``"none"``/None, or an ``(H, W)`` bool mask.
+        gt_mask: ``"range"`` (``min_depth < gt < max_depth``, monodepth2's ``eigen``) or
+            ``"positive"`` (``gt > 0``, its ``eigen_benchmark``: far GT kept, prediction clamped).
 
     Returns:
         ``abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3`` and ``valid_pixels`` as floats, plus
@@ -161,14 +211,13 @@ def compute_depth_metrics(
             "resize the prediction to the ground-truth resolution first."
         )
     h, w = gt_np.shape
-    with np.errstate(invalid="ignore"):
-        mask = (gt_np > min_depth) & (gt_np < max_depth)
+    mask = gt_valid_mask(gt_np, min_depth, max_depth, gt_mask)
     crop_mask = _resolve_crop(crop, h, w)
     if crop_mask is not None:
         mask &= crop_mask
     if not mask.any():
         raise NoValidDepthError(
-            f"no ground-truth pixel lies in ({min_depth}, {max_depth}) inside the crop; "
+            f"no ground-truth pixel is valid ({gt_mask} mask, ({min_depth}, {max_depth})) inside the crop; "
             "this image cannot be evaluated."
         )
     gt_v = gt_np[mask]
@@ -282,3 +331,67 @@ class MetricsAccumulator:
         if stats is not None:
             text += f"\n Scaling ratios | med: {stats['median']:0.3f} | std: {stats['std']:0.3f}\n"
         return text
+
+
+#: KITTI 2015 devkit thresholds (``evaluate_scene_flow.cpp``: ``ABS_THRESH``, ``REL_THRESH``).
+D1_ABS_THRESHOLD = 3.0
+D1_REL_THRESHOLD = 0.05
+
+
+def disparity_error_counts(
+    gt_disp: Any, pred_disp: Any, abs_threshold: float = D1_ABS_THRESHOLD, rel_threshold: float = D1_REL_THRESHOLD
+) -> dict[str, float]:
+    """Outlier and error sums of one disparity map, as the KITTI 2015 devkit counts them.
+
+    A pixel is scored where ``gt_disp > 0``; it is an outlier (``D1``) when
+    ``|gt - pred| > abs_threshold`` **and** ``|gt - pred| / |gt| > rel_threshold`` (3 px and 5 %,
+    ``disparityErrorsOutlier``).
+
+    Args:
+        gt_disp: ``(H, W)`` ground-truth disparity in pixels, 0 = invalid.
+        pred_disp: ``(H, W)`` predicted disparity in pixels at the same resolution.
+
+    Returns:
+        ``{"outliers", "pixels", "abs_error"}``: outlier count, scored pixels and the sum of
+        ``|gt - pred|`` over them (for the end-point error).
+    """
+    gt = _as_numpy(gt_disp, "gt_disp")
+    pred = _as_numpy(pred_disp, "pred_disp")
+    if gt.shape != pred.shape:
+        raise ValueError(f"disparity shapes differ: ground truth {gt.shape}, prediction {pred.shape}.")
+    valid = gt > 0
+    error = np.abs(gt[valid] - pred[valid])
+    outlier = (error > abs_threshold) & (error / np.abs(gt[valid]) > rel_threshold)
+    return {"outliers": float(outlier.sum()), "pixels": float(valid.sum()), "abs_error": float(error.sum())}
+
+
+class DisparityAccumulator:
+    """D1-all and EPE over a dataset, pixel-weighted as the KITTI 2015 devkit accumulates them.
+
+    The devkit sums outliers and scored pixels over all images and divides once
+    (``errors_disp_occ_0[j] += ...``, then ``errors[8] / errors[9]`` for "all"), so D1-all is
+    the share of all scored pixels of the dataset, not a mean of per-image shares; the EPE
+    here is accumulated the same way (mean ``|gt - pred|`` over all scored pixels).
+    """
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = {"outliers": 0.0, "pixels": 0.0, "abs_error": 0.0}
+        self.per_image: dict[str, dict[str, float]] = {}
+
+    def add(self, counts: dict[str, float], name: str = "") -> None:
+        """Add one image's :func:`disparity_error_counts` under ``name``."""
+        for key in self.totals:
+            self.totals[key] += counts[key]
+        if name:
+            self.per_image[name] = dict(counts)
+
+    @staticmethod
+    def _rates(counts: dict[str, float]) -> dict[str, float]:
+        pixels = max(counts["pixels"], 1.0)
+        return {"d1_all": 100.0 * counts["outliers"] / pixels, "epe": counts["abs_error"] / pixels}
+
+    def summary(self) -> dict[str, float]:
+        """``{"d1_all": % of outliers, "epe": px, "pixels": scored pixels}`` over the dataset."""
+        if self.totals["pixels"] <= 0:
+            raise ValueError("no ground-truth disparity pixel was scored.")
+        return {**self._rates(self.totals), "pixels": self.totals["pixels"]}

@@ -5,10 +5,13 @@ The runner knows nothing about networks: it takes a ``predict(image) -> depth`` 
 for online evaluation, a ``reset()`` that starts a new sequence. Metrics come from the
 one :func:`depthstream.evaluation.metrics.compute_depth_metrics`.
 
-Protocol (monodepth2 / Eigen): ground truth at its native resolution, the prediction
-resized to it, the Garg (or Eigen) crop, depth capped at ``max_depth`` (80 m), per-image
-metrics averaged over images; with median scaling (self-supervised models) the ratio's
-median and spread are reported.
+Protocol (monodepth2's ``evaluate_depth.py``): ground truth at its native resolution; a
+prediction of another size is resized to it as ``cfg.resize`` says (monodepth2: the
+disparity, then inverted; so for the exact protocol hand the runner predictions at the
+network's resolution, as ``depthstream evaluate`` does); the GT mask and crop of the split
+(:data:`PROTOCOLS`); the prediction clamped to ``[min_depth, max_depth]``; per-image metrics
+averaged over images; with median scaling (models without metric scale,
+:func:`median_scaling_default`) the ratio's median and spread are reported.
 """
 
 from __future__ import annotations
@@ -24,10 +27,52 @@ from depthstream.config import EvalConfig
 from depthstream.data.formats.base import SequenceLayout, SplitEntry
 from depthstream.evaluation.metrics import (
     MetricsAccumulator,
+    NoValidDepthError,
     compute_depth_metrics,
     eigen_crop_mask,
     garg_crop_mask,
+    resize_prediction,
 )
+
+#: monodepth2's KITTI evaluation splits (``--eval_split``; ``export_gt_depth.py`` and
+#: ``evaluate_depth.py``): where the ground truth comes from, the pixels scored and the crop.
+#: ``eigen``: LiDAR scans projected by ``generate_depth_map(..., vel_depth=True)`` (the
+#: scanner's forward distance, the devkit's -1 pixel convention), ``min < gt < max``, Garg crop;
+#: ``eigen_benchmark``: the annotated ``proj_depth`` maps, ``gt > 0``, no crop. Both resize the
+#: disparity and clamp the prediction to ``[1e-3, 80]``.
+PROTOCOLS: dict[str, dict[str, str]] = {
+    "eigen": {"depth_source": "velodyne", "velodyne_depth": "forward", "crop": "garg", "gt_mask": "range"},
+    "eigen_benchmark": {"depth_source": "proj_depth", "crop": "none", "gt_mask": "positive"},
+}
+#: Objectives whose depth has no metric scale (monocular / endoscopic self-supervision):
+#: monodepth2 median-scales such models by default (``--eval_mono``).
+SCALE_FREE_OBJECTIVES: tuple[str, ...] = ("monocular", "endoscopic")
+
+
+def median_scaling_default(checkpoint: dict) -> bool:
+    """Whether a checkpoint's depth needs median scaling: its saved config trained a
+    scale-free objective (:data:`SCALE_FREE_OBJECTIVES`) or asked for ``eval.median_scaling``.
+
+    Args:
+        checkpoint: a loaded ``depthstream train`` checkpoint (its ``"config"`` entry); one
+            without a config counts as metric (False).
+    """
+    config = checkpoint.get("config") or {}
+    objective = (config.get("objective") or {}).get("name")
+    return objective in SCALE_FREE_OBJECTIVES or bool((config.get("eval") or {}).get("median_scaling", False))
+
+
+def protocol_summary(cfg: EvalConfig, name: str = "", **details: object) -> dict:
+    """The protocol a report was measured with, for ``metrics.json`` / ``metrics.md``: ``name``
+    (e.g. ``eigen``), the mask, crop, depth range, resize and scaling of ``cfg``, plus ``details``
+    (e.g. the ground-truth source)."""
+    out: dict = {"name": name} if name else {}
+    out.update(details)
+    out.update(
+        gt_mask=cfg.gt_mask, crop=cfg.crop, min_depth=cfg.min_depth, max_depth=cfg.max_depth,
+        resize=cfg.resize, median_scaling=cfg.median_scaling,
+    )
+    return out
 
 
 def crop_mask(name: str, height: int, width: int) -> np.ndarray | None:
@@ -47,23 +92,32 @@ class EvaluationReport:
     skipped: int
     json_path: Path | None = None
     markdown_path: Path | None = None
+    protocol: dict | None = None
+    extra: dict | None = None  # further benchmark numbers, e.g. KITTI 2015's D1-all and EPE
 
     def markdown(self) -> str:
-        return self.accumulator.to_markdown()
+        """The metrics table, then the extra numbers and the protocol, one line each."""
+        text = self.accumulator.to_markdown()
+        for key, value in (self.extra or {}).items():
+            if not isinstance(value, dict):
+                text += f"\n{key}: {value:.4f}" if isinstance(value, float) else f"\n{key}: {value}"
+        if self.protocol:
+            text += "\nprotocol: " + ", ".join(f"{k}={v}" for k, v in self.protocol.items()) + "\n"
+        return text
 
 
 def _score(
     acc: MetricsAccumulator, pred: np.ndarray, gt: np.ndarray, sequence: str, cfg: EvalConfig
 ) -> bool:
-    crop = crop_mask(cfg.crop, *gt.shape)
-    valid = (gt > cfg.min_depth) & (gt < cfg.max_depth)
-    if crop is not None:
-        valid &= crop
-    if not valid.any():
+    """Resize ``pred`` to ``gt`` (``cfg.resize``), score it, record it; False when no GT pixel is valid."""
+    pred = resize_prediction(pred, gt.shape, cfg.resize)
+    try:
+        metrics = compute_depth_metrics(
+            pred, gt, min_depth=cfg.min_depth, max_depth=cfg.max_depth, median_scaling=cfg.median_scaling,
+            crop=crop_mask(cfg.crop, *gt.shape), gt_mask=cfg.gt_mask,
+        )
+    except NoValidDepthError:
         return False
-    metrics = compute_depth_metrics(
-        pred, gt, min_depth=cfg.min_depth, max_depth=cfg.max_depth, median_scaling=cfg.median_scaling, crop=crop
-    )
     acc.add(metrics, sequence)
     return True
 
@@ -133,6 +187,10 @@ def write_report(report: EvaluationReport, out_dir: str | Path, name: str = "met
     report.accumulator.to_json(report.json_path)
     data = json.loads(report.json_path.read_text())
     data["skipped_images"] = report.skipped
+    if report.extra:
+        data.update(report.extra)
+    if report.protocol:
+        data["protocol"] = report.protocol
     report.json_path.write_text(json.dumps(data, indent=2))
     report.markdown_path = out / f"{name}.md"
     report.markdown_path.write_text(report.markdown() + "\n")

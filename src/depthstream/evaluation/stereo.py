@@ -20,6 +20,16 @@ post-processing for its final models (Table 2), and on dense synthetic ground tr
   monodepth keeps GT beyond 80 m and only clamps the prediction; the paper's "capping depth
   to 80 meters" is read as the runner's GT range, which KITTI 2015 disparities rarely reach.
 
+KITTI 2015's own leaderboard metric is scored too (:func:`evaluate_kitti_stereo2015`, and
+:func:`evaluate_stereo` on any layout with ``disparity_map``): **D1-all**, the percentage of
+ground-truth pixels whose disparity error exceeds 3 px *and* 5 % of the true disparity, over
+``disp_occ_0`` (all pixels) and ``disp_noc_0`` (non-occluded), pixel-weighted over the
+dataset as the devkit's ``evaluate_scene_flow.cpp`` accumulates it, beside the end-point
+error (EPE, mean ``|d_gt - d|`` in pixels). The predicted disparity is the network's width
+fraction at the image's resolution times the width (monodepth's ``width * cv2.resize(...)``).
+KITTI scores full images, so no crop here (:data:`STEREO_EVAL`, and ``depthstream evaluate``'s
+default for ``--format kitti_stereo2015``).
+
 ``evaluate_offline`` hands its ``predict`` only the image, so the layout is wrapped in a
 thin view that remembers which entry's image was read last (:class:`_EntryCalibration`);
 the prediction then uses that entry's intrinsics and stereo rig.
@@ -36,6 +46,7 @@ import torch
 
 from depthstream.config import EvalConfig
 from depthstream.data.formats.base import DataFormatError, SequenceLayout, SplitEntry
+from depthstream.evaluation.metrics import DisparityAccumulator, disparity_error_counts
 from depthstream.evaluation.runner import EvaluationReport, evaluate_offline
 from depthstream.inference.postprocess import post_process_disparity
 from depthstream.losses.stereo import disparity_to_depth
@@ -56,6 +67,7 @@ class _EntryCalibration:
     def __init__(self, layout: SequenceLayout):
         self._layout = layout
         self.current: tuple[float, float] | None = None
+        self.entry: tuple[str, int, str] | None = None
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._layout, name)
@@ -69,6 +81,7 @@ class _EntryCalibration:
             )
         fx = float(self._layout.intrinsics(sequence, side)[0, 0])
         self.current = (fx, float(rig.baseline))
+        self.entry = (sequence, frame, side)
         return self._layout.image(sequence, frame, side)
 
 
@@ -122,7 +135,9 @@ def evaluate_stereo(
         progress: show a progress bar.
 
     Returns:
-        the runner's :class:`~depthstream.evaluation.runner.EvaluationReport`.
+        the runner's :class:`~depthstream.evaluation.runner.EvaluationReport`; on a layout with
+        ``disparity_map`` (KITTI 2015) its ``extra`` holds ``d1_all_occ``, ``d1_all_noc`` (%),
+        ``epe_occ``, ``epe_noc`` (px) and their pixel counts (module docstring).
 
     Raises:
         DataFormatError: an entry's sequence has no stereo rig.
@@ -131,6 +146,7 @@ def evaluate_stereo(
         post_process = bool(getattr(cfg, "post_process", False))
     view = _EntryCalibration(layout)
     predict_disparity = _disparity_fn(predictor, post_process)
+    d1 = {"occ": DisparityAccumulator(), "noc": DisparityAccumulator()} if hasattr(layout, "disparity_map") else {}
 
     def predict(image: np.ndarray) -> np.ndarray:
         fx, baseline = view.current  # set by view.image() for this entry
@@ -139,9 +155,22 @@ def evaluate_stereo(
             raise ValueError(
                 f"the disparity must have the image's size {image.shape[:2]}, got {tuple(disp.shape)}."
             )
+        sequence, frame, side = view.entry
+        if d1 and frame == 0 and side == "l":  # KITTI 2015 has disparity GT for frame 10, left
+            for which, acc in d1.items():
+                gt = layout.disparity_map(sequence, which)
+                acc.add(disparity_error_counts(gt, disp.numpy() * image.shape[1]), sequence)
         return disparity_to_depth(disp, image.shape[1], fx, baseline).numpy()
 
-    return evaluate_offline(predict, view, entries, cfg, progress=progress)
+    report = evaluate_offline(predict, view, entries, cfg, progress=progress)
+    if d1 and all(acc.totals["pixels"] > 0 for acc in d1.values()):
+        report.extra = {}
+        for which, acc in d1.items():
+            summary = acc.summary()
+            report.extra[f"d1_all_{which}"] = summary["d1_all"]
+            report.extra[f"epe_{which}"] = summary["epe"]
+            report.extra[f"disparity_pixels_{which}"] = int(summary["pixels"])
+    return report
 
 
 def evaluate_kitti_stereo2015(

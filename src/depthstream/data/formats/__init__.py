@@ -1,7 +1,7 @@
 """Readers of the real on-disk dataset layouts, and :func:`open_layout` to pick one by name.
 
 * ``kitti_raw``: :class:`~.kitti_raw.KittiRawLayout` (``depth_source``, ``split_dir``,
-  ``velodyne_matlab_offset``);
+  ``velodyne_depth``, ``velodyne_duplicates``, ``pixel_convention``);
 * ``kitti_stereo2015``: :class:`~.kitti_stereo2015.KittiStereo2015Layout` (``subset``,
   ``disparity``, ``split_dir``);
 * ``scared``: :class:`~.scared.ScaredLayout` (``split_dir``);

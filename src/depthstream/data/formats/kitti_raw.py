@@ -20,16 +20,25 @@ last five frames of a drive: :meth:`KittiRawLayout.depth` returns ``None`` for a
 whose PNG is absent while the drive's ``proj_depth/groundtruth/image_0x`` folder exists.
 
 Velodyne points become a depth map exactly as monodepth2's ``kitti_utils.generate_depth_map``
-does — ``P_rect_0c · R_rect_00 · T_cam0_velo``, drop points with velodyne ``x < 0``, divide
-by z, ``round(u) - 1`` / ``round(v) - 1`` ("to get the exact same value as KITTI matlab
-code"), image shape from ``S_rect_02`` — with two corrections: points with camera
-``z <= 0`` are dropped too (monodepth2 projects them through a negative z and then zeroes
-the pixel), and each pixel keeps its *nearest* point. monodepth2 intends the latter, but
-its ``sub2ind`` (``row * (n - 1) + col - 1``) makes distinct pixels collide, so it can
-write the minimum of another pixel's points. The ``- 1`` offset is kept by default
-because the published Eigen ground truth was made with it; pass
-``velodyne_matlab_offset=False`` for the geometrically exact ``round(u)`` of a
-0-based ``P_rect`` (what depthstream's synthetic trees are written with).
+does for its official Eigen ground truth (``export_gt_depth.py``: ``vel_depth=True``) —
+``P_rect_0c · R_rect_00 · T_cam0_velo``, drop points with velodyne ``x < 0``, divide by the
+projected z, ``round(u) - 1`` / ``round(v) - 1`` ("to get the exact same value as KITTI matlab
+code"), image shape from ``S_rect_02``, the depth of a point is its velodyne ``x`` (the
+scanner's forward distance, ``velodyne_depth="forward"``), and where its ``sub2ind``
+(``row * (n - 1) + col - 1``) gives two points one index, the first point's pixel gets their
+minimum (``velodyne_duplicates="monodepth2"``; the index collides across pixels, so that
+minimum can come from a neighbouring pixel). Named departures: ``velodyne_depth="camera_z"``
+(the rectified camera's z) and ``velodyne_duplicates="nearest"`` (each pixel keeps its own
+nearest point; points behind the camera dropped).
+
+**Pixel convention.** The ``- 1`` says that ``P_rect`` maps to the KITTI devkit's 1-based
+(MATLAB) pixel coordinates: the 0-based pixel of a projection ``u`` is ``u - 1``. The readers
+keep that convention everywhere (``pixel_convention="devkit"``): :meth:`KittiRawLayout.intrinsics`
+is ``P_rect[:3, :3]`` with the principal point moved by ``-1`` (:func:`intrinsics_from_projection`),
+and the synthetic writer puts ``cx + 1, cy + 1`` into ``P_rect``, so LiDAR points of real KITTI
+and of a synthetic tree land on the pixels the cameras saw them at. ``pixel_convention="zero_based"``
+reads a calibration whose ``P_rect`` is already 0-based (depthstream trees written before this
+convention).
 
 Hand-written rather than taken from a library: no maintained package reads this layout
 (pykitti has no velodyne-to-depth projection and is unmaintained).
@@ -52,6 +61,11 @@ from depthstream.data.formats import (
 from depthstream.data.formats.base import DataFormatError, SplitEntry, StereoRig
 
 DEPTH_SOURCES = ("proj_depth", "velodyne", "dense")
+VELODYNE_DEPTHS = ("forward", "camera_z")
+VELODYNE_DUPLICATES = ("monodepth2", "nearest")
+PIXEL_CONVENTIONS = ("devkit", "zero_based")
+#: The KITTI devkit's pixel offset: ``P_rect`` gives 1-based (MATLAB) pixel coordinates.
+DEVKIT_PIXEL_OFFSET = 1.0
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 _CAMERA = {"l": 2, "r": 3}
 _DATE = re.compile(r"\d{4}_\d{2}_\d{2}")
@@ -142,6 +156,27 @@ def load_velodyne_points(path: str | Path) -> np.ndarray:
     return raw.view(np.float32).reshape(-1, 4).copy()
 
 
+def intrinsics_from_projection(P_rect: np.ndarray, pixel_offset: float = DEVKIT_PIXEL_OFFSET) -> np.ndarray:
+    """``(3, 3)`` 0-based intrinsics of a ``(3, 4)`` rectified projection: ``P_rect[:3, :3]``
+    with ``cx, cy`` moved by ``-pixel_offset`` (1 for the devkit convention, see module)."""
+    K = np.array(P_rect, dtype=np.float64)[:, :3].copy()
+    K[0, 2] -= pixel_offset
+    K[1, 2] -= pixel_offset
+    return K
+
+
+def _first_point_minimum(depth: np.ndarray, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> None:
+    """monodepth2's duplicate rule (``kitti_utils.generate_depth_map``), in place: every index
+    ``v · (W - 1) + u - 1`` held by several points gives the pixel of its first point the
+    minimum ``z`` of all of them."""
+    index = v * (depth.shape[1] - 1) + u - 1
+    unique, first, inverse, counts = np.unique(index, return_index=True, return_inverse=True, return_counts=True)
+    minimum = np.full(len(unique), np.inf)
+    np.minimum.at(minimum, inverse, z)
+    dup = counts > 1
+    depth[v[first[dup]], u[first[dup]]] = minimum[dup]
+
+
 def velodyne_to_depth(
     points: np.ndarray,
     P_rect: np.ndarray,
@@ -149,13 +184,13 @@ def velodyne_to_depth(
     T_cam_velo: np.ndarray,
     image_shape: tuple[int, int],
     matlab_offset: bool = True,
+    depth: str = "forward",
+    duplicates: str = "monodepth2",
 ) -> np.ndarray:
     """Sparse depth map of a velodyne scan, as monodepth2's ``generate_depth_map`` (see module).
 
-    ``p = P_rect · R_rect · T_cam_velo · X``; the depth is ``p_z`` (z in the rectified frame),
-    the pixel ``(round(p_x / p_z) - o, round(p_y / p_z) - o)`` with ``o = 1`` if
-    ``matlab_offset`` else 0. Points with velodyne ``x < 0`` or ``p_z <= 0`` are dropped and
-    each pixel keeps its nearest point.
+    ``p = P_rect · R_rect · T_cam_velo · X`` for the points with velodyne ``x >= 0``; pixel
+    ``(round(p_x / p_z) - o, round(p_y / p_z) - o)`` with ``o = 1`` if ``matlab_offset`` else 0.
 
     Args:
         points: ``(N, 3+)`` velodyne points (x forward, y left, z up).
@@ -163,27 +198,46 @@ def velodyne_to_depth(
         R_rect: ``(3, 3)`` rectifying rotation ``R_rect_00``.
         T_cam_velo: ``(4, 4)`` velodyne -> camera 0.
         image_shape: ``(H, W)``.
+        depth: ``"forward"``: the point's velodyne ``x`` (``vel_depth=True``, monodepth2's
+            official GT); ``"camera_z"``: ``p_z``.
+        duplicates: ``"monodepth2"``: the last point written per pixel, then its ``sub2ind``
+            minimum rule (:func:`_first_point_minimum`), negative depths zeroed; ``"nearest"``:
+            points with ``p_z <= 0`` dropped and each pixel keeps its nearest point.
 
     Returns:
         ``(H, W)`` float32 depth, 0 where no point falls.
     """
+    if depth not in VELODYNE_DEPTHS or duplicates not in VELODYNE_DUPLICATES:
+        raise ValueError(
+            f"depth must be one of {VELODYNE_DEPTHS} and duplicates one of {VELODYNE_DUPLICATES}, "
+            f"got {depth!r}, {duplicates!r}."
+        )
     h, w = image_shape
     R4 = np.eye(4)
     R4[:3, :3] = R_rect
-    P_velo2im = P_rect @ R4 @ T_cam_velo
     velo = np.asarray(points, dtype=np.float64)[:, :3]
     velo = velo[velo[:, 0] >= 0]
-    proj = np.concatenate([velo, np.ones((len(velo), 1))], axis=1) @ P_velo2im.T
-    proj = proj[proj[:, 2] > 0]
-    z = proj[:, 2]
+    proj = np.concatenate([velo, np.ones((len(velo), 1))], axis=1) @ (P_rect @ R4 @ T_cam_velo).T
+    if duplicates == "nearest":
+        keep = proj[:, 2] > 0
+        velo, proj = velo[keep], proj[keep]
+    z = velo[:, 0] if depth == "forward" else proj[:, 2]
     offset = 1 if matlab_offset else 0
-    u = np.round(proj[:, 0] / z) - offset
-    v = np.round(proj[:, 1] / z) - offset
-    inside = (u >= 0) & (v >= 0) & (u < w) & (v < h)
-    depth = np.full((h, w), np.inf)
-    np.minimum.at(depth, (v[inside].astype(np.int64), u[inside].astype(np.int64)), z[inside])
-    depth[np.isinf(depth)] = 0.0
-    return depth.astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(proj[:, 0] / proj[:, 2]) - offset
+        v = np.round(proj[:, 1] / proj[:, 2]) - offset
+        inside = (u >= 0) & (v >= 0) & (u < w) & (v < h)
+    u, v, z = u[inside].astype(np.int64), v[inside].astype(np.int64), z[inside]
+    if duplicates == "nearest":
+        out = np.full((h, w), np.inf)
+        np.minimum.at(out, (v, u), z)
+        out[np.isinf(out)] = 0.0
+    else:
+        out = np.zeros((h, w))
+        out[v, u] = z
+        _first_point_minimum(out, u, v, z)
+        out[out < 0] = 0.0
+    return out.astype(np.float32)
 
 
 class KittiRawLayout:
@@ -195,7 +249,10 @@ class KittiRawLayout:
             :func:`velodyne_to_depth`) or ``"dense"`` (an alias of ``"proj_depth"``: the
             synthetic trees write dense depth there).
         split_dir: folder of ``<name>_files.txt`` (default ``<root>/splits``).
-        velodyne_matlab_offset: the ``- 1`` pixel convention of monodepth2 (see module).
+        velodyne_depth: ``"forward"`` (monodepth2's ``vel_depth=True``) or ``"camera_z"``.
+        velodyne_duplicates: ``"monodepth2"`` (its ``sub2ind`` rule) or ``"nearest"``.
+        pixel_convention: ``"devkit"`` (``P_rect`` is 1-based: LiDAR pixels ``round(u) - 1``,
+            intrinsics ``cx - 1, cy - 1``) or ``"zero_based"`` (see module).
     """
 
     def __init__(
@@ -203,16 +260,24 @@ class KittiRawLayout:
         root: str | Path,
         depth_source: str = "proj_depth",
         split_dir: str | Path | None = None,
-        velodyne_matlab_offset: bool = True,
+        velodyne_depth: str = "forward",
+        velodyne_duplicates: str = "monodepth2",
+        pixel_convention: str = "devkit",
     ) -> None:
-        if depth_source not in DEPTH_SOURCES:
-            raise ValueError(
-                f"depth_source must be one of {', '.join(DEPTH_SOURCES)}, got {depth_source!r}."
-            )
+        for name, value, choices in (
+            ("depth_source", depth_source, DEPTH_SOURCES),
+            ("velodyne_depth", velodyne_depth, VELODYNE_DEPTHS),
+            ("velodyne_duplicates", velodyne_duplicates, VELODYNE_DUPLICATES),
+            ("pixel_convention", pixel_convention, PIXEL_CONVENTIONS),
+        ):
+            if value not in choices:
+                raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}.")
         self.root = str(root)
         self.depth_source = depth_source
         self.split_dir = Path(split_dir) if split_dir else Path(root) / "splits"
-        self.velodyne_matlab_offset = velodyne_matlab_offset
+        self.velodyne_depth_kind = velodyne_depth
+        self.velodyne_duplicates = velodyne_duplicates
+        self.pixel_convention = pixel_convention
         root_path = Path(root)
         if not root_path.is_dir():
             raise DataFormatError(f"KITTI raw root folder '{root_path}' is missing.")
@@ -282,8 +347,10 @@ class KittiRawLayout:
         return read_rgb(self.image_path(sequence, frame, side), "KITTI image")
 
     def intrinsics(self, sequence: str, side: str = "l") -> np.ndarray:
-        """``(3, 3)`` ``P_rect_02[:3, :3]`` (or ``P_rect_03``) of the drive's date."""
-        return self.projection(sequence, side)[:, :3].copy()
+        """``(3, 3)`` 0-based intrinsics of ``P_rect_02`` (or ``P_rect_03``) of the drive's date:
+        :func:`intrinsics_from_projection` (principal point ``-1`` under the devkit convention)."""
+        offset = DEVKIT_PIXEL_OFFSET if self.pixel_convention == "devkit" else 0.0
+        return intrinsics_from_projection(self.projection(sequence, side), offset)
 
     def velodyne_path(self, sequence: str, frame: int) -> Path:
         """``<drive>/velodyne_points/data/%010d.bin``."""
@@ -305,7 +372,9 @@ class KittiRawLayout:
             calib_matrix(calib, "R_rect_00", (3, 3), path),
             T_cam_velo,
             (int(height), int(width)),
-            matlab_offset=self.velodyne_matlab_offset,
+            matlab_offset=self.pixel_convention == "devkit",
+            depth=self.velodyne_depth_kind,
+            duplicates=self.velodyne_duplicates,
         )
 
     def depth_path(self, sequence: str, frame: int, side: str = "l") -> Path:

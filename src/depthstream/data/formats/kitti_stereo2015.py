@@ -40,6 +40,7 @@ from depthstream.data.formats import (
 from depthstream.data.formats.base import DataFormatError, SplitEntry, StereoRig
 from depthstream.data.formats.kitti_raw import (
     calib_matrix,
+    intrinsics_from_projection,
     read_kitti_calib,
     stereo_rig_from_projections,
 )
@@ -105,7 +106,10 @@ class KittiStereo2015Layout:
             calib = read_kitti_calib(path)
             P2 = calib_matrix(calib, "P_rect_02", (3, 4), path)
             P3 = calib_matrix(calib, "P_rect_03", (3, 4), path)
-            result = (P2[:, :3].copy(), P3[:, :3].copy(), stereo_rig_from_projections(P2, P3))
+            # the devkit's 1-based pixel convention, as for KITTI raw (kitti_raw module)
+            result = (
+                intrinsics_from_projection(P2), intrinsics_from_projection(P3), stereo_rig_from_projections(P2, P3)
+            )
         else:
             height, width = image_size(
                 self._base / "image_2" / f"{sequence}_10.png", "KITTI 2015 image"
@@ -148,18 +152,23 @@ class KittiStereo2015Layout:
         return read_rgb(path, "KITTI 2015 image")
 
     def intrinsics(self, sequence: str, side: str = "l") -> np.ndarray:
-        """``(3, 3)`` ``P_rect_02[:3, :3]`` (``P_rect_03`` for the right view)."""
+        """``(3, 3)`` 0-based intrinsics of ``P_rect_02`` (``P_rect_03`` for the right view):
+        ``P_rect[:3, :3]`` with the principal point moved by the devkit's -1."""
         K_left, K_right, _ = self._calibration(sequence)
         return (K_left if check_side(side) == "l" else K_right).copy()
 
-    def disparity_path(self, sequence: str) -> Path:
-        """``<subset>/disp_{noc,occ}_0/<id>_10.png``."""
-        return self._base / f"disp_{self.disparity}_0" / f"{self._check(sequence)}_10.png"
+    def disparity_path(self, sequence: str, disparity: str | None = None) -> Path:
+        """``<subset>/disp_{noc,occ}_0/<id>_10.png`` (``disparity``: default the layout's)."""
+        which = disparity or self.disparity
+        if which not in DISPARITIES:
+            raise ValueError(f"disparity must be 'noc' or 'occ', got {which!r}.")
+        return self._base / f"disp_{which}_0" / f"{self._check(sequence)}_10.png"
 
-    def disparity_map(self, sequence: str) -> np.ndarray:
-        """``(H0, W0)`` float32 disparity in pixels of frame 10, 0 = invalid (PNG / 256)."""
+    def disparity_map(self, sequence: str, disparity: str | None = None) -> np.ndarray:
+        """``(H0, W0)`` float32 disparity in pixels of frame 10, 0 = invalid (PNG / 256), of
+        ``disp_noc_0`` or ``disp_occ_0`` (``disparity``: default the layout's)."""
         return (
-            read_png_uint16(self.disparity_path(sequence), "KITTI 2015 disparity PNG").astype(
+            read_png_uint16(self.disparity_path(sequence, disparity), "KITTI 2015 disparity PNG").astype(
                 np.float32
             )
             / 256.0

@@ -14,6 +14,12 @@ scanner's pose at the frame, ``T_world_velo = T_world_cam · T_cam_velo``; hits 
 Velodyne frame: x forward, y left, z up. :data:`KITTI_T_CAM_VELO` mounts it like KITTI's:
 0.27 m behind and 0.08 m above the left camera, axes aligned (KITTI's ``calib_velo_to_cam``
 is within a degree of this; ``T = (-0.004, -0.076, -0.272)``).
+
+Consumers project the scans as KITTI's are projected: the writer's ``P_rect`` is in the
+devkit's 1-based pixel convention, so monodepth2's ``generate_depth_map`` (``round(u) - 1``)
+and :func:`~depthstream.data.formats.kitti_raw.velodyne_to_depth` put a point on the pixel whose
+ray the renderer cast through it; with ``vel_depth=True`` (monodepth2's Eigen ground truth) the
+depth of a point is its velodyne ``x``, which with this mount is the camera's z + 0.27 m.
 """
 
 from __future__ import annotations

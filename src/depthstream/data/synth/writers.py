@@ -2,9 +2,12 @@
 :mod:`depthstream.data.formats` (and monodepth2 / AF-SfMLearner) read them unchanged.
 
 * :func:`write_kitti_raw`: KITTI raw + ``proj_depth``. Camera 0 is the left camera and the
-  cameras are already rectified: ``R_rect_00 = I``, ``P_rect_00 = P_rect_02 = [K | 0]``,
-  ``P_rect_01 = P_rect_03 = [K | (-fx·B, 0, 0)]`` (so camera 2 coincides with camera 0,
-  where KITTI's sits 6 cm to its left). ``proj_depth/groundtruth`` holds the renderer's
+  cameras are already rectified: ``R_rect_00 = I``, ``P_rect_00 = P_rect_02 = [K' | 0]``,
+  ``P_rect_01 = P_rect_03 = [K' | (-fx·B, 0, 0)]`` (so camera 2 coincides with camera 0,
+  where KITTI's sits 6 cm to its left). ``K'`` is the renderer's 0-based ``K`` in the KITTI
+  devkit's 1-based pixel convention (``cx + 1, cy + 1``; ``K_0x`` too), so that monodepth2's
+  ``round(u) - 1`` puts each LiDAR point on the pixel the renderer drew it at and the readers'
+  ``intrinsics`` give ``K`` back (see :mod:`depthstream.data.formats.kitti_raw`). ``proj_depth/groundtruth`` holds the renderer's
   *dense* depth (KITTI's benchmark ground truth is semi-dense accumulated LiDAR; dense
   valid depth is a superset for training and evaluation). Depth and disparity PNGs are
   ``round(v · 256)`` as uint16, 0 = invalid; values above 65535 / 256 are written invalid.
@@ -31,7 +34,7 @@ import torch
 from PIL import Image
 
 from depthstream.data.formats.base import SplitEntry
-from depthstream.data.formats.kitti_raw import read_kitti_calib
+from depthstream.data.formats.kitti_raw import DEVKIT_PIXEL_OFFSET, read_kitti_calib
 from depthstream.data.synth.velodyne import KITTI_T_CAM_VELO
 from depthstream.geometry import backproject, warp_by_disparity
 
@@ -66,11 +69,13 @@ def kitti_cam_to_cam(
     """The entries of a ``calib_cam_to_cam.txt`` for a rectified rig (see module).
 
     Args:
-        K: ``(3, 3)`` intrinsics of both cameras.
+        K: ``(3, 3)`` 0-based intrinsics of both cameras; written with ``cx, cy`` moved by
+            ``+1`` into the devkit's 1-based convention.
         image_size: ``(H, W)``.
         baseline: metres; the right cameras (1 and 3) sit at ``+baseline`` along x.
     """
-    K = np.asarray(K, dtype=np.float64)
+    K = np.array(K, dtype=np.float64)
+    K[:2, 2] += DEVKIT_PIXEL_OFFSET
     h, w = image_size
     entries: dict[str, np.ndarray | str] = {
         "calib_time": _CALIB_TIME,
