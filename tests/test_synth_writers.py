@@ -12,7 +12,6 @@ import json
 import os
 import sys
 import types
-from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from depthstream.data.synth.writers import (
     write_scared,
     write_split_files,
 )
+from test_kitti_eigen_protocol import md2_generate_depth_map, md2_read_calib_file
 
 # ----------------------------------------------------------------------------------------
 # A hand-made "renderer": planes, optionally bounded, intersected exactly.
@@ -280,74 +280,30 @@ def test_simulated_scan_hits_the_planes_at_the_right_range():
 
 
 def test_projected_velodyne_agrees_with_dense_depth(tmp_path):
+    """The writer's P_rect is in the devkit's 1-based convention, so the default (``round(u) - 1``)
+    projection puts each point on the pixel whose ray hit it."""
     seq = make_sequence(h=64, w=192, frames=2, f=100.0)
     scans = [simulate_velodyne(seq, k) for k in range(2)]
     write_kitti_raw(tmp_path, "2011_09_26", 1, seq, scans)
     name = "2011_09_26/2011_09_26_drive_0001_sync"
-    exact = KittiRawLayout(tmp_path, depth_source="velodyne", velodyne_matlab_offset=False)
-    matlab = KittiRawLayout(tmp_path, depth_source="velodyne")
+    lidar = {"depth_source": "velodyne", "velodyne_depth": "camera_z", "velodyne_duplicates": "nearest"}
+    devkit = KittiRawLayout(tmp_path, **lidar)
+    zero_based = KittiRawLayout(tmp_path, pixel_convention="zero_based", **lidar)
     for k in range(2):
-        sparse = exact.depth(name, k)
+        sparse = devkit.depth(name, k)
         hit = (sparse > 0) & (seq.depth[k] > 0)
         assert hit.sum() > 500
         rel = np.abs(sparse[hit] - seq.depth[k][hit]) / seq.depth[k][hit]
         assert np.median(rel) < 0.01
-        # monodepth2's "- 1" convention moves every point one pixel up-left
-        shifted = matlab.depth(name, k)
-        np.testing.assert_array_equal(shifted[:-1, :-1], sparse[1:, 1:])
-        np.testing.assert_array_equal(matlab.depth(name, k, "l"), shifted)
+        # reading the 1-based P_rect as 0-based moves every point one pixel down-right
+        shifted = zero_based.depth(name, k)
+        np.testing.assert_array_equal(shifted[1:, 1:], sparse[:-1, :-1])
+        np.testing.assert_array_equal(devkit.depth(name, k, "l"), sparse)
 
 
 # ----------------------------------------------------------------------------------------
-# monodepth2 compatibility: its path construction and calibration / velodyne code, as in
-# nianticlabs/monodepth2 (datasets/kitti_dataset.py, kitti_utils.py), minimally re-typed.
-
-
-def _md2_read_calib_file(path):
-    float_chars = set("0123456789.e+- ")
-    data = {}
-    with open(path) as f:
-        for line in f.readlines():
-            key, value = line.split(":", 1)
-            value = value.strip()
-            data[key] = value
-            if float_chars.issuperset(value):
-                try:
-                    data[key] = np.array(list(map(float, value.split(" "))))
-                except ValueError:
-                    pass
-    return data
-
-
-def _md2_generate_depth_map(calib_dir, velo_filename, cam=2):
-    cam2cam = _md2_read_calib_file(os.path.join(calib_dir, "calib_cam_to_cam.txt"))
-    velo2cam = _md2_read_calib_file(os.path.join(calib_dir, "calib_velo_to_cam.txt"))
-    velo2cam = np.hstack((velo2cam["R"].reshape(3, 3), velo2cam["T"][..., np.newaxis]))
-    velo2cam = np.vstack((velo2cam, np.array([0, 0, 0, 1.0])))
-    im_shape = cam2cam["S_rect_02"][::-1].astype(np.int32)
-    R_cam2rect = np.eye(4)
-    R_cam2rect[:3, :3] = cam2cam["R_rect_00"].reshape(3, 3)
-    P_rect = cam2cam["P_rect_0" + str(cam)].reshape(3, 4)
-    P_velo2im = np.dot(np.dot(P_rect, R_cam2rect), velo2cam)
-    velo = np.fromfile(velo_filename, dtype=np.float32).reshape(-1, 4)
-    velo[:, 3] = 1.0
-    velo = velo[velo[:, 0] >= 0, :]
-    velo_pts_im = np.dot(P_velo2im, velo.T).T
-    velo_pts_im[:, :2] = velo_pts_im[:, :2] / velo_pts_im[:, 2][..., np.newaxis]
-    velo_pts_im[:, 0] = np.round(velo_pts_im[:, 0]) - 1
-    velo_pts_im[:, 1] = np.round(velo_pts_im[:, 1]) - 1
-    val_inds = (velo_pts_im[:, 0] >= 0) & (velo_pts_im[:, 1] >= 0)
-    val_inds = val_inds & (velo_pts_im[:, 0] < im_shape[1]) & (velo_pts_im[:, 1] < im_shape[0])
-    velo_pts_im = velo_pts_im[val_inds, :]
-    depth = np.zeros(im_shape[:2])
-    depth[velo_pts_im[:, 1].astype(int), velo_pts_im[:, 0].astype(int)] = velo_pts_im[:, 2]
-    n = depth.shape[1]
-    inds = velo_pts_im[:, 1] * (n - 1) + velo_pts_im[:, 0] - 1  # monodepth2's sub2ind
-    for dd in [item for item, count in Counter(inds).items() if count > 1]:
-        pts = np.where(inds == dd)[0]
-        depth[int(velo_pts_im[pts[0], 1]), int(velo_pts_im[pts[0], 0])] = velo_pts_im[pts, 2].min()
-    depth[depth < 0] = 0
-    return depth
+# monodepth2 compatibility: its path construction (datasets/kitti_dataset.py) and its
+# calibration / velodyne code, restated with their sources in test_kitti_eigen_protocol.py.
 
 
 def test_tree_is_what_monodepth2_reads(tmp_path):
@@ -358,7 +314,7 @@ def test_tree_is_what_monodepth2_reads(tmp_path):
     write_split_files(
         tmp_path / "splits", {"test": [SplitEntry(folder, 1, "l"), SplitEntry(folder, 1, "r")]}
     )
-    ours = KittiRawLayout(tmp_path, depth_source="velodyne")
+    ours = KittiRawLayout(tmp_path, depth_source="velodyne", velodyne_depth="camera_z")
     side_map = {"2": 2, "3": 3, "l": 2, "r": 3}
     data_path = str(tmp_path)
     for line in (tmp_path / "splits" / "test_files.txt").read_text().splitlines():
@@ -389,14 +345,12 @@ def test_tree_is_what_monodepth2_reads(tmp_path):
             data_path, folder_, f"velodyne_points/data/{frame_index:010d}.bin"
         )
         assert os.path.isfile(velo_filename)  # monodepth2's check_depth
-        md2 = _md2_generate_depth_map(calib_path, velo_filename, side_map[side])
+        md2 = md2_generate_depth_map(calib_path, velo_filename, side_map[side])  # vel_depth=False
         mine = ours.depth(folder_, frame_index, side)
-        assert ((md2 > 0) == (mine > 0)).all()
-        assert (md2 <= mine + 1e-5).all()  # its sub2ind collisions can only pick a smaller depth
-        valid = mine > 0
-        assert np.mean(np.isclose(md2[valid], mine[valid], rtol=1e-5)) > 0.95
+        np.testing.assert_array_equal(md2 > 0, mine > 0)
+        np.testing.assert_allclose(mine, md2, rtol=0, atol=1e-5)
     # Godard's get_focal_length_baseline on our calibration
-    cam2cam = _md2_read_calib_file(tmp_path / "2011_09_26" / "calib_cam_to_cam.txt")
+    cam2cam = md2_read_calib_file(tmp_path / "2011_09_26" / "calib_cam_to_cam.txt")
     P2, P3 = cam2cam["P_rect_02"].reshape(3, 4), cam2cam["P_rect_03"].reshape(3, 4)
     assert P3[0, 3] / -P3[0, 0] - P2[0, 3] / -P2[0, 0] == pytest.approx(seq.baseline)
 
@@ -654,7 +608,7 @@ def test_synthesize_endoscopy_writes_scared(tmp_path, monkeypatch):
 )
 def test_synthesize_with_the_real_renderer(tmp_path):
     out = synthesize("driving", tmp_path, 1, 1, 64, 192, seed=0, progress=False)
-    layout = KittiRawLayout(out, depth_source="velodyne", velodyne_matlab_offset=False)
+    layout = KittiRawLayout(out, depth_source="velodyne", velodyne_depth="camera_z")
     name = layout.sequences()[0]
     dense = KittiRawLayout(out).depth(name, 0)
     sparse = layout.depth(name, 0)

@@ -183,10 +183,15 @@ def _train(args: argparse.Namespace) -> None:
 def _evaluate(args: argparse.Namespace) -> None:
     from depthstream.config import EvalConfig
     from depthstream.data.formats import open_layout
-    from depthstream.evaluation.runner import evaluate_offline, evaluate_online, write_report
+    from depthstream.evaluation.runner import (
+        PROTOCOLS,
+        evaluate_offline,
+        evaluate_online,
+        median_scaling_default,
+        protocol_summary,
+        write_report,
+    )
     from depthstream.inference.predictor import DepthPredictor
-
-    from depthstream.evaluation.runner import PROTOCOLS, median_scaling_default, protocol_summary
     from depthstream.training.checkpoint import load_checkpoint
 
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
