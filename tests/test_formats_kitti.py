@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
@@ -366,3 +367,23 @@ def test_kitti_stereo2015_errors_name_the_file(tmp_path):
         KittiStereo2015Layout(tmp_path).disparity_map("000001")
     with pytest.raises(DataFormatError, match="image_2"):
         KittiStereo2015Layout(tmp_path / "training")
+
+
+def test_kitti_stereo2015_evaluation_reports_d1_all_and_epe(tmp_path):
+    """A constant 5 px prediction on the hand-made tree: noc GT (2.5 px, 1 px) gives errors
+    2.5 (inlier) and 4 px (outlier); occ adds 2 px, error exactly 3 px (not > 3: inlier)."""
+    from depthstream.config import EvalConfig
+    from depthstream.evaluation.stereo import evaluate_kitti_stereo2015
+
+    make_stereo2015_tree(tmp_path, width=10)
+    cfg = EvalConfig(crop="none", max_depth=1000.0)  # this tree's GT depths are 150-400 m
+    report = evaluate_kitti_stereo2015(lambda image: np.full(image.shape[:2], 0.5, np.float32), tmp_path, cfg)
+    extra = report.extra
+    assert extra["d1_all_noc"] == pytest.approx(50.0) and extra["d1_all_occ"] == pytest.approx(100.0 / 3)
+    assert extra["epe_noc"] == pytest.approx(3.25) and extra["epe_occ"] == pytest.approx(9.5 / 3)
+    assert extra["disparity_pixels_noc"] == 4 and extra["disparity_pixels_occ"] == 6  # 2 images
+    assert "d1_all_noc: 50.0000" in report.markdown()
+    from depthstream.evaluation.runner import write_report
+
+    data = json.loads(write_report(report, tmp_path / "out").json_path.read_text())
+    assert data["d1_all_occ"] == pytest.approx(100.0 / 3)

@@ -138,3 +138,62 @@ def test_markdown_table_header_and_rows():
     assert lines[2].startswith("| all | 0.050 |")
     assert lines[3].startswith("| 2011_09_26/x | 0.100 |") and lines[4].startswith("| 2011_09_30/y | 0.000 |")
     assert len(lines) == 5
+
+
+def test_positive_gt_mask_keeps_far_ground_truth_and_clamps_the_prediction():
+    """monodepth2's eigen_benchmark mask (evaluate_depth.py: ``mask = gt_depth > 0``)."""
+    gt = np.array([[10.0, 100.0, 0.0]])
+    pred = np.array([[10.0, 120.0, 5.0]])
+    m = compute_depth_metrics(pred, gt, gt_mask="positive")
+    # GT 100 m is scored, the prediction 120 m is clamped to 80 m: |100 - 80| / 100
+    assert m["valid_pixels"] == 2 and m["abs_rel"] == pytest.approx((0 + 0.2) / 2)
+    assert compute_depth_metrics(pred, gt)["valid_pixels"] == 1  # range mask drops GT >= 80 m
+
+
+def test_resize_prediction_equals_monodepth2s_cv2_resize_of_the_disparity():
+    """evaluate_depth.py: ``pred_disp = cv2.resize(pred_disp, (gt_width, gt_height)); pred_depth = 1 / pred_disp``."""
+    cv2 = pytest.importorskip("cv2")
+    from depthstream.evaluation.metrics import resize_prediction
+
+    rng = np.random.default_rng(3)
+    disp = rng.uniform(0.01, 1.0, (6, 20)).astype(np.float32)
+    for shape in ((15, 47), (4, 9)):  # up and down
+        expected = 1.0 / cv2.resize(disp, shape[::-1])
+        np.testing.assert_allclose(resize_prediction(1.0 / disp, shape), expected, rtol=1e-5)  # cv2: float32 weights
+        depth = resize_prediction(1.0 / disp, shape, mode="depth")
+        np.testing.assert_allclose(depth, cv2.resize(1.0 / disp, shape[::-1]), rtol=1e-5)
+        assert not np.allclose(depth, expected, rtol=1e-3)
+    same = resize_prediction(1.0 / disp, disp.shape)
+    np.testing.assert_allclose(same, 1.0 / disp)
+
+
+def test_d1_all_and_epe_by_hand():
+    """KITTI 2015 devkit (cpp/evaluate_scene_flow.cpp: ``disparityErrorsOutlier`` and the
+    accumulation in ``eval``): outlier = error > 3 px AND error / gt > 5 %, over gt > 0,
+    summed over images before dividing."""
+    from depthstream.evaluation.metrics import DisparityAccumulator, disparity_error_counts
+
+    gt = np.array([[10.0, 0.0, 50.0], [2.0, 100.0, 40.0]])
+    pred = np.array([[13.5, 7.0, 52.0], [6.0, 104.0, 43.0]])
+    counts = disparity_error_counts(gt, pred)
+    # errors 3.5 (35 %: out), 2 (no), 4 (200 %: out), 4 (4 %: not out), 3 (not > 3 px: not out)
+    assert counts == {"outliers": 2.0, "pixels": 5.0, "abs_error": 3.5 + 2 + 4 + 4 + 3}
+    acc = DisparityAccumulator()
+    acc.add(counts, "a")
+    acc.add(disparity_error_counts(np.array([[20.0]]), np.array([[30.0]])), "b")
+    summary = acc.summary()
+    assert summary["d1_all"] == pytest.approx(100.0 * 3 / 6)  # pixel-weighted, not (40 + 100) / 2
+    assert summary["epe"] == pytest.approx((16.5 + 10) / 6) and summary["pixels"] == 6
+    with pytest.raises(ValueError, match="shapes differ"):
+        disparity_error_counts(gt, pred[:, :2])
+
+
+def test_median_scaling_default_follows_the_checkpoints_objective():
+    from depthstream.evaluation.runner import median_scaling_default
+
+    assert median_scaling_default({"config": {"objective": {"name": "monocular"}}})
+    assert median_scaling_default({"config": {"objective": {"name": "endoscopic"}}})
+    assert not median_scaling_default({"config": {"objective": {"name": "supervised"}}})
+    assert not median_scaling_default({"config": {"objective": {"name": "stereo"}}})
+    assert median_scaling_default({"config": {"objective": {"name": "supervised"}, "eval": {"median_scaling": True}}})
+    assert not median_scaling_default({"model": {}})  # no config: metric
