@@ -255,7 +255,9 @@ def test_cli_online_evaluation_scores_every_test_frame_carrying_the_state(data, 
     out = tmp_path / "eval"
     captured = io.StringIO()
     with contextlib.redirect_stdout(captured):
-        code = main(["evaluate", str(checkpoint), "--data", str(data), "--online", "--out", str(out), "--device", "cpu"])
+        code = main(["evaluate", str(checkpoint), "--data", str(data), "--online", "--out", str(out), "--device", "cpu",
+                     # the protocol _manual_online scores: proj_depth GT in (1e-3, 80), Garg crop, depth resized
+                     "--depth-source", "proj_depth", "--gt-mask", "range", "--crop", "garg", "--resize", "depth"])
     assert code == 0, captured.getvalue()
     reported = json.loads((out / "metrics.json").read_text())["all"]
 
