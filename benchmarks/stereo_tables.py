@@ -4,6 +4,8 @@ Trains every row's config (``configs/stereo/<row>.yaml``) on the same synthetic 
 with the same budget and prints the tables with the paper's columns: the seven Eigen
 metrics on the KITTI stereo 2015 layout (disparity GT -> depth with each image's focal
 length and baseline, 80 m cap, no crop; :func:`depthstream.evaluation.stereo.evaluate_kitti_stereo2015`),
+KITTI 2015's own D1-all (% of GT pixels with disparity error > 3 px and > 5 %, over
+``disp_occ_0`` and ``disp_noc_0``, pixel-weighted as the devkit; not in the paper),
 parameters (M, beside the paper's), peak training memory and runtime per epoch. A last
 table scores every trained model on dense ground truth (the KITTI raw test split with
 ``depth_source=dense``: the role Virtual KITTI plays in section 4.6).
@@ -193,6 +195,7 @@ def run_worker(spec_path: Path) -> None:
         dense = evaluate_dense(predictor, data, STEREO_EVAL, post_process=post)
         evaluations[str(post)] = {
             "kitti2015": kitti.accumulator.mean(),
+            "kitti2015_d1": kitti.extra,  # D1-all (occ, noc) and EPE, the KITTI 2015 devkit's
             "kitti2015_images": len(kitti.accumulator),
             "dense": dense.accumulator.mean(),
             "dense_images": len(dense.accumulator),
@@ -306,6 +309,8 @@ def render_tables(results: dict[str, dict], selected: list[str], memory_kind: st
         heads = [
             *labels,
             *METRIC_HEADS,
+            "D1-all occ (%)",
+            "D1-all noc (%)",
             "Params (M)",
             "Paper params (M)",
             "Paper Abs.Rel.",
@@ -319,10 +324,13 @@ def render_tables(results: dict[str, dict], selected: list[str], memory_kind: st
                 out.append("| " + " | ".join([*label] + ["n/a"] * (len(heads) - len(label))) + " |")
                 continue
             m = r["evaluations"][str(post)]["kitti2015"]
+            d1 = r["evaluations"][str(post)].get("kitti2015_d1") or {}  # "-" for rows cached before D1
             paper_params, paper_abs_rel = PAPER[stem]
             cells = [
                 *label,
                 *(fmt(m.get(k), 3 if k in ("rmse",) else 4) for k in METRICS),
+                fmt(d1.get("d1_all_occ"), 2),
+                fmt(d1.get("d1_all_noc"), 2),
                 f"{r['params'] / 1e6:.1f}",
                 f"{paper_params:.1f}",
                 f"{paper_abs_rel:.4f}",
