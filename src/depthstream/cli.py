@@ -180,21 +180,15 @@ def _train(args: argparse.Namespace) -> None:
     print(f"run written to {run_dir} (config.yaml, last.pt, best.pt, metrics.json, tb/)")
 
 
-def _evaluate(args: argparse.Namespace) -> None:
+def _evaluation_protocol(args: argparse.Namespace):
+    """``(layout, cfg, entries, protocol summary)`` of ``evaluate``'s options: monodepth2's
+    ``--protocol`` for kitti_raw (``evaluation.runner.PROTOCOLS``), no crop for the other
+    formats, median scaling as the checkpoint's objective asks unless told."""
     from depthstream.config import EvalConfig
     from depthstream.data.formats import open_layout
-    from depthstream.evaluation.runner import (
-        PROTOCOLS,
-        evaluate_offline,
-        evaluate_online,
-        median_scaling_default,
-        protocol_summary,
-        write_report,
-    )
-    from depthstream.inference.predictor import DepthPredictor
+    from depthstream.evaluation.runner import PROTOCOLS, median_scaling_default, protocol_summary
     from depthstream.training.checkpoint import load_checkpoint
 
-    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
     kitti_raw, scared = args.format == "kitti_raw", args.format == "scared"
     protocol = PROTOCOLS[args.protocol] if kitti_raw else {"crop": "none", "gt_mask": "range"}
     depth_source = args.depth_source or protocol.get("depth_source", "proj_depth")
@@ -221,8 +215,18 @@ def _evaluate(args: argparse.Namespace) -> None:
                 f"the LiDAR scan '{scan}' is missing: the {args.protocol} protocol scores projected velodyne "
                 "scans; pass --protocol eigen_benchmark to score the proj_depth maps instead."
             )
-    gt_name = {"velodyne": f"velodyne {args.gt} ({args.lidar_duplicates} duplicates)"}.get(depth_source, depth_source)
-    summary = protocol_summary(cfg, args.protocol if kitti_raw else args.format, gt=gt_name if kitti_raw else "layout depth")
+    if kitti_raw:
+        gt = f"velodyne {args.gt} ({args.lidar_duplicates} duplicates)" if depth_source == "velodyne" else depth_source
+        return layout, cfg, entries, protocol_summary(cfg, args.protocol, gt=gt)
+    return layout, cfg, entries, protocol_summary(cfg, args.format, gt="the layout's depth")
+
+
+def _evaluate(args: argparse.Namespace) -> None:
+    from depthstream.evaluation.runner import evaluate_offline, evaluate_online, write_report
+    from depthstream.inference.predictor import DepthPredictor
+
+    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
+    layout, cfg, entries, summary = _evaluation_protocol(args)
     if predictor.output == "stereo_disparity":
         from depthstream.evaluation.stereo import evaluate_stereo
 

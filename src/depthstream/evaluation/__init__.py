@@ -2,12 +2,15 @@
 
 from depthstream.evaluation.metrics import (
     METRIC_NAMES,
+    DisparityAccumulator,
     MetricsAccumulator,
     NoValidDepthError,
     compute_depth_metrics,
     compute_errors,
+    disparity_error_counts,
     eigen_crop_mask,
     garg_crop_mask,
+    resize_prediction,
 )
 from depthstream.evaluation.ncc import ncc
 from depthstream.evaluation.trajectory import (
@@ -24,15 +27,18 @@ from depthstream.evaluation.trajectory import (
 
 __all__ = [
     "METRIC_NAMES",
+    "DisparityAccumulator",
     "MetricsAccumulator",
     "NoValidDepthError",
     "accumulate_poses",
     "compute_ate",
     "compute_depth_metrics",
     "compute_errors",
+    "disparity_error_counts",
     "eigen_crop_mask",
     "garg_crop_mask",
     "ncc",
+    "resize_prediction",
     "read_tum",
     "relative_poses",
     "rotation_angle",
