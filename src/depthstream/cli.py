@@ -85,9 +85,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes"])
     p.add_argument("--split", default="test")
     p.add_argument("--split-dir", default=None, help="folder with <split>_files.txt (default: <data>/splits)")
-    p.add_argument("--protocol", default="eigen", choices=["eigen", "eigen_benchmark"],
+    p.add_argument("--protocol", default=None, choices=["eigen", "eigen_benchmark"],
                    help="kitti_raw: monodepth2's eval split; eigen: LiDAR GT (forward distance), Garg crop, "
-                        "min < gt < max; eigen_benchmark: proj_depth GT, gt > 0, no crop (default: eigen)")
+                        "min < gt < max; eigen_benchmark: proj_depth GT, gt > 0, no crop "
+                        "(default: eigen, or eigen_benchmark with --depth-source proj_depth / dense)")
     p.add_argument("--depth-source", default=None, choices=["proj_depth", "velodyne", "dense"],
                    help="kitti_raw ground truth (default: the protocol's)")
     p.add_argument("--gt", default="forward", choices=["forward", "camera-z"],
@@ -95,7 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--lidar-duplicates", default="monodepth2", choices=["monodepth2", "nearest"],
                    help="points sharing a pixel: monodepth2's sub2ind rule, or each pixel's nearest point")
     p.add_argument("--gt-mask", default=None, choices=["range", "positive"],
-                   help="scored GT pixels: min < gt < max, or gt > 0 (default: the protocol's)")
+                   help="scored GT pixels: min < gt < max, or gt > 0 (default: the protocol's; "
+                        "gt > 0 for the stereo formats, range for SCARED)")
     p.add_argument("--resize", default="disparity", choices=["disparity", "depth"],
                    help="how the prediction is resized to the GT: its disparity, then inverted (monodepth2), or its depth")
     p.add_argument("--crop", default=None, choices=["garg", "eigen", "none"],
@@ -190,7 +192,10 @@ def _evaluation_protocol(args: argparse.Namespace):
     from depthstream.training.checkpoint import load_checkpoint
 
     kitti_raw, scared = args.format == "kitti_raw", args.format == "scared"
-    protocol = PROTOCOLS[args.protocol] if kitti_raw else {"crop": "none", "gt_mask": "range"}
+    if args.protocol is None:  # a proj_depth / dense source means monodepth2's benchmark split
+        args.protocol = "eigen_benchmark" if args.depth_source in ("proj_depth", "dense") else "eigen"
+    # SCARED: AF-SfMLearner's range mask; the stereo formats: monodepth's every GT pixel, no crop
+    protocol = PROTOCOLS[args.protocol] if kitti_raw else {"crop": "none", "gt_mask": "range" if scared else "positive"}
     depth_source = args.depth_source or protocol.get("depth_source", "proj_depth")
     lidar = {"velodyne_depth": args.gt.replace("-", "_"), "velodyne_duplicates": args.lidar_duplicates}
     layout = open_layout(args.format, args.data, depth_source=depth_source, split_dir=args.split_dir, **(lidar if kitti_raw else {}))

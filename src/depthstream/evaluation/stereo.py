@@ -15,10 +15,12 @@ post-processing for its final models (Table 2), and on dense synthetic ground tr
   :class:`~depthstream.data.formats.kitti_stereo2015.KittiStereo2015Layout`; for the VKITTI
   role the dense depth of a KITTI raw tree (``depth_source="dense"``, the synthetic trees);
 * scoring is the one :func:`depthstream.evaluation.runner.evaluate_offline` (Eigen metrics,
-  per-image means, GT in ``(min_depth, max_depth)`` = ``(1e-3, 80)``, the prediction clamped
-  to that range), with ``crop="none"`` by default for these full-image benchmarks.
-  monodepth keeps GT beyond 80 m and only clamps the prediction; the paper's "capping depth
-  to 80 meters" is read as the runner's GT range, which KITTI 2015 disparities rarely reach.
+  per-image means, the prediction clamped to ``(min_depth, max_depth)`` = ``(1e-3, 80)``),
+  with ``crop="none"`` for these full-image benchmarks and, as monodepth's
+  ``evaluate_kitti.py`` (``mask = gt_disp > 0``, then the clamp), every pixel with ground truth
+  scored, also beyond 80 m (``gt_mask="positive"``): the paper's "capping depth to 80 meters"
+  is that clamp. ``EvalConfig(gt_mask="range")`` is the named variant that drops GT outside
+  the range (depthstream's default before).
 
 KITTI 2015's own leaderboard metric is scored too (:func:`evaluate_kitti_stereo2015`, and
 :func:`evaluate_stereo` on any layout with ``disparity_map``): **D1-all**, the percentage of
@@ -51,8 +53,9 @@ from depthstream.evaluation.runner import EvaluationReport, evaluate_offline
 from depthstream.inference.postprocess import post_process_disparity
 from depthstream.losses.stereo import disparity_to_depth
 
-#: The protocol of the stereo benchmarks: 80 m cap, full image (no Garg crop), metric depth.
-STEREO_EVAL = EvalConfig(min_depth=1e-3, max_depth=80.0, crop="none", median_scaling=False)
+#: The protocol of the stereo benchmarks (monodepth's ``evaluate_kitti.py``): every GT pixel,
+#: the prediction clamped to 80 m, full image (no Garg crop), metric depth.
+STEREO_EVAL = EvalConfig(min_depth=1e-3, max_depth=80.0, crop="none", median_scaling=False, gt_mask="positive")
 
 DisparityFn = Callable[[np.ndarray], np.ndarray]
 
