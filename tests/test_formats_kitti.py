@@ -387,3 +387,19 @@ def test_kitti_stereo2015_evaluation_reports_d1_all_and_epe(tmp_path):
 
     data = json.loads(write_report(report, tmp_path / "out").json_path.read_text())
     assert data["d1_all_occ"] == pytest.approx(100.0 / 3)
+
+
+def test_cli_and_library_agree_on_the_kitti_2015_protocol(tmp_path):
+    """`depthstream evaluate --format kitti_stereo2015` scores as STEREO_EVAL: no crop, every
+    GT pixel, 1e-3..80 m clamp (the issue: the CLI used the Garg crop, the library none)."""
+    from depthstream.cli import _evaluation_protocol, _parser
+    from depthstream.evaluation.stereo import STEREO_EVAL
+
+    make_stereo2015_tree(tmp_path, width=10)
+    args = _parser().parse_args(
+        ["evaluate", "x.pt", "--data", str(tmp_path), "--format", "kitti_stereo2015", "--no-median-scaling"]
+    )
+    _, cfg, entries, summary = _evaluation_protocol(args)
+    for field in ("crop", "gt_mask", "min_depth", "max_depth", "median_scaling", "resize"):
+        assert getattr(cfg, field) == getattr(STEREO_EVAL, field), field
+    assert len(entries) == 2 and summary["name"] == "kitti_stereo2015" and summary["crop"] == "none"
