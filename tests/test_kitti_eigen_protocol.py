@@ -263,19 +263,45 @@ def test_renderer_lidar_lands_on_the_pixels_the_camera_saw(drive):
     np.testing.assert_allclose(forward[forward > 0] - camera_z[forward > 0], 0.27, atol=1e-4)
 
 
+def _monocular_checkpoint(path):
+    """An untrained ResNet-18 depth net saved as a ``monocular`` run's checkpoint (64x128 input)."""
+    from depthstream.models.depth_net import build_depth_net
+
+    cfg = load_config(None, ["objective.name=monocular", "data.height=64", "data.width=128"])
+    net = build_depth_net(cfg.model)
+    torch.save({"model": net.state_dict(), "model_config": to_dict(cfg.model), "config": to_dict(cfg),
+                "input_size": [64, 128]}, path)
+    return path
+
+
+def test_cli_eigen_without_lidar_scans_is_one_sentence(drive, tmp_path, capsys):
+    import shutil
+
+    from depthstream.cli import main
+
+    root = tmp_path / "tree"
+    shutil.copytree(drive[0], root)
+    for scans in root.glob("*/*_sync/velodyne_points"):
+        shutil.rmtree(scans)
+    ckpt = _monocular_checkpoint(tmp_path / "mono.pt")
+    assert main(["evaluate", str(ckpt), "--data", str(root), "--out", str(tmp_path / "e"), "--device", "cpu"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "0000000001.bin' is missing" in err and "--protocol eigen_benchmark" in err
+    # the benchmark protocol scores the proj_depth maps of the same tree
+    assert main(["evaluate", str(ckpt), "--data", str(root), "--out", str(tmp_path / "b"), "--device", "cpu",
+                 "--protocol", "eigen_benchmark"]) == 0
+    written = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert written["protocol"]["gt_mask"] == "positive" and written["protocol"]["crop"] == "none"
+
+
 def test_cli_evaluate_default_is_monodepth2_eigen_with_median_scaling(drive, tmp_path):
     """A monocular checkpoint: ``depthstream evaluate`` by default scores monodepth2's eigen
     protocol with median scaling, and its numbers equal the replay on the network's disparities."""
     from depthstream.cli import main
     from depthstream.inference.predictor import DepthPredictor, resize_to_network, to_tensor_image
-    from depthstream.models.depth_net import build_depth_net
 
     root, _ = drive
-    cfg = load_config(None, ["objective.name=monocular", "data.height=64", "data.width=128"])
-    net = build_depth_net(cfg.model)
-    ckpt = tmp_path / "mono.pt"
-    torch.save({"model": net.state_dict(), "model_config": to_dict(cfg.model), "config": to_dict(cfg),
-                "input_size": [64, 128]}, ckpt)
+    ckpt = _monocular_checkpoint(tmp_path / "mono.pt")
     assert main(["evaluate", str(ckpt), "--data", str(root), "--out", str(tmp_path / "e"), "--device", "cpu"]) == 0
     written = json.loads((tmp_path / "e" / "metrics.json").read_text())
     assert written["protocol"]["name"] == "eigen" and written["protocol"]["median_scaling"] is True
