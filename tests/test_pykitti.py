@@ -8,6 +8,7 @@ import numpy as np
 import pykitti
 import pytest
 
+from depthstream.data.formats.kitti_raw import DEVKIT_PIXEL_OFFSET
 from depthstream.data.synth.oxts import T_ENU_WORLD
 from depthstream.data.synth.velodyne import simulate_velodyne
 from depthstream.data.synth.writers import write_kitti_raw
@@ -93,8 +94,11 @@ def test_pykitti_reads_calibration_images_and_velodyne(drive):
     root, seq, scans = drive
     data = pykitti.raw(str(root), DATE, "0001")
     calib = data.calib
+    # pykitti reads P_rect as written: the devkit's 1-based pixels, the renderer's K + (1, 1)
+    devkit_K = seq.K.copy()
+    devkit_K[:2, 2] += DEVKIT_PIXEL_OFFSET
     for K in (calib.K_cam0, calib.K_cam1, calib.K_cam2, calib.K_cam3):
-        np.testing.assert_allclose(K, seq.K, atol=1e-9)
+        np.testing.assert_allclose(K, devkit_K, atol=1e-9)
     assert calib.b_rgb == pytest.approx(seq.baseline, abs=1e-9)
     assert calib.b_gray == pytest.approx(seq.baseline, abs=1e-9)
     # grayscale cameras 0 / 1: the luma of the left / right views
@@ -109,7 +113,9 @@ def test_pykitti_reads_calibration_images_and_velodyne(drive):
     points = np.c_[scans[k][:, :3], np.ones(len(scans[k]))] @ calib.T_cam2_velo.T
     points = points[points[:, 2] > 0.5]
     uvw = points[:, :3] @ calib.P_rect_20[:, :3].T + calib.P_rect_20[:, 3]
-    u, v = np.round(uvw[:, 0] / uvw[:, 2]).astype(int), np.round(uvw[:, 1] / uvw[:, 2]).astype(int)
+    # the devkit's pixel of a projection: round(u) - 1 (1-based P_rect)
+    u = np.round(uvw[:, 0] / uvw[:, 2]).astype(int) - int(DEVKIT_PIXEL_OFFSET)
+    v = np.round(uvw[:, 1] / uvw[:, 2]).astype(int) - int(DEVKIT_PIXEL_OFFSET)
     h, w = seq.depth.shape[1:]
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     rendered = seq.depth[k][v[inside], u[inside]]

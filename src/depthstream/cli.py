@@ -22,9 +22,11 @@ EPILOGS = {
   depthstream train --config configs/baseline_resnet18.yaml data.root=/data/kitti optim.lr=2e-4 train.epochs=10
   depthstream train --config configs/quickstart.yaml --resume          # continue from last.pt""",
     "evaluate": """examples:
-  depthstream evaluate runs/quickstart/best.pt --data data/kitti_synth
-  depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen --depth-source velodyne --crop garg
-  depthstream evaluate runs/x/best.pt --data /data/kitti --median-scaling    # self-supervised models""",
+  depthstream evaluate runs/quickstart/best.pt --data data/kitti_synth       # monodepth2's eigen protocol (LiDAR GT)
+  depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen
+  depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen_benchmark --protocol eigen_benchmark
+  depthstream evaluate runs/x/best.pt --data /data/kitti --gt camera-z --resize depth   # depthstream's older variant
+  depthstream evaluate runs/stereo/best.pt --data data/k/kitti_stereo2015 --format kitti_stereo2015   # + D1-all, EPE""",
     "predict": """examples:
   depthstream predict runs/quickstart/best.pt frame.png
   depthstream predict runs/quickstart/best.pt frames/ --raw png16
@@ -94,11 +96,28 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes"])
     p.add_argument("--split", default="test")
     p.add_argument("--split-dir", default=None, help="folder with <split>_files.txt (default: <data>/splits)")
-    p.add_argument("--depth-source", default="proj_depth", choices=["proj_depth", "velodyne", "dense"])
-    p.add_argument("--crop", default=None, choices=["garg", "eigen", "none"], help="default: garg (KITTI), none (SCARED)")
+    p.add_argument("--protocol", default=None, choices=["eigen", "eigen_benchmark"],
+                   help="kitti_raw: monodepth2's eval split; eigen: LiDAR GT (forward distance), Garg crop, "
+                        "min < gt < max; eigen_benchmark: proj_depth GT, gt > 0, no crop "
+                        "(default: eigen, or eigen_benchmark with --depth-source proj_depth / dense)")
+    p.add_argument("--depth-source", default=None, choices=["proj_depth", "velodyne", "dense"],
+                   help="kitti_raw ground truth (default: the protocol's)")
+    p.add_argument("--gt", default="forward", choices=["forward", "camera-z"],
+                   help="LiDAR GT depth: the scanner's forward distance (monodepth2's vel_depth) or the camera's z")
+    p.add_argument("--lidar-duplicates", default="monodepth2", choices=["monodepth2", "nearest"],
+                   help="points sharing a pixel: monodepth2's sub2ind rule, or each pixel's nearest point")
+    p.add_argument("--gt-mask", default=None, choices=["range", "positive"],
+                   help="scored GT pixels: min < gt < max, or gt > 0 (default: the protocol's; "
+                        "gt > 0 for the stereo formats, range for SCARED)")
+    p.add_argument("--resize", default="disparity", choices=["disparity", "depth"],
+                   help="how the prediction is resized to the GT: its disparity, then inverted (monodepth2), or its depth")
+    p.add_argument("--crop", default=None, choices=["garg", "eigen", "none"],
+                   help="default: the protocol's for kitti_raw (eigen: garg), none for the other formats")
     p.add_argument("--min-depth", type=float, default=1e-3)
     p.add_argument("--max-depth", type=float, default=None, help="default: 80 (KITTI, metres), 150 (SCARED, mm)")
-    p.add_argument("--median-scaling", action="store_true", help="per-image median scaling (always on for SCARED, eq. 14)")
+    p.add_argument("--median-scaling", action=argparse.BooleanOptionalAction, default=None,
+                   help="per-image median scaling; default: on for checkpoints of scale-free objectives "
+                        "(monocular, endoscopic) and always for SCARED (eq. 14)")
     p.add_argument("--online", action="store_true", help="run whole test sequences frame by frame (recurrent models)")
     p.add_argument("--post-process", action="store_true", help="Godard's flip averaging of the prediction")
     p.add_argument("--ncc", action="store_true", help="also NCC between target and synthesised frames (self-supervised models)")
@@ -204,24 +223,57 @@ def _train(args: argparse.Namespace) -> None:
     _report_hint(run_dir, args.report)
 
 
-def _evaluate(args: argparse.Namespace) -> None:
+def _evaluation_protocol(args: argparse.Namespace):
+    """``(layout, cfg, entries, protocol summary)`` of ``evaluate``'s options: monodepth2's
+    ``--protocol`` for kitti_raw (``evaluation.runner.PROTOCOLS``), no crop for the other
+    formats, median scaling as the checkpoint's objective asks unless told."""
     from depthstream.config import EvalConfig
     from depthstream.data.formats import open_layout
+    from depthstream.evaluation.runner import PROTOCOLS, median_scaling_default, protocol_summary
+    from depthstream.training.checkpoint import load_checkpoint
+
+    kitti_raw, scared = args.format == "kitti_raw", args.format == "scared"
+    if args.protocol is None:  # a proj_depth / dense source means monodepth2's benchmark split
+        args.protocol = "eigen_benchmark" if args.depth_source in ("proj_depth", "dense") else "eigen"
+    # SCARED: AF-SfMLearner's range mask; the stereo formats: monodepth's every GT pixel, no crop
+    protocol = PROTOCOLS[args.protocol] if kitti_raw else {"crop": "none", "gt_mask": "range" if scared else "positive"}
+    depth_source = args.depth_source or protocol.get("depth_source", "proj_depth")
+    lidar = {"velodyne_depth": args.gt.replace("-", "_"), "velodyne_duplicates": args.lidar_duplicates}
+    layout = open_layout(args.format, args.data, depth_source=depth_source, split_dir=args.split_dir, **(lidar if kitti_raw else {}))
+    median = args.median_scaling
+    if median is None:
+        median = median_scaling_default(load_checkpoint(args.checkpoint))
+    cfg = EvalConfig(
+        min_depth=args.min_depth,
+        max_depth=args.max_depth if args.max_depth is not None else (150.0 if scared else 80.0),
+        crop=args.crop or protocol["crop"],
+        median_scaling=median or scared,
+        post_process=args.post_process,
+        split=args.split,
+        gt_mask=args.gt_mask or protocol["gt_mask"],
+        resize=args.resize,
+    )
+    entries = layout.split(args.split)
+    if kitti_raw and depth_source == "velodyne" and entries:
+        scan = layout.velodyne_path(entries[0].sequence, entries[0].frame)
+        if not scan.is_file():
+            raise ValueError(
+                f"the LiDAR scan '{scan}' is missing: the {args.protocol} protocol scores projected velodyne "
+                "scans; pass --protocol eigen_benchmark to score the proj_depth maps instead."
+            )
+    if kitti_raw:
+        gt = f"velodyne {args.gt} ({args.lidar_duplicates} duplicates)" if depth_source == "velodyne" else depth_source
+        return layout, cfg, entries, protocol_summary(cfg, args.protocol, gt=gt)
+    name = "SCARED (AF-SfMLearner)" if scared else args.format
+    return layout, cfg, entries, protocol_summary(cfg, name, gt="the layout's depth")
+
+
+def _evaluate(args: argparse.Namespace) -> None:
     from depthstream.evaluation.runner import evaluate_offline, evaluate_online, write_report
     from depthstream.inference.predictor import DepthPredictor
 
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
-    layout = open_layout(args.format, args.data, depth_source=args.depth_source, split_dir=args.split_dir)
-    scared = args.format == "scared"
-    cfg = EvalConfig(
-        min_depth=args.min_depth,
-        max_depth=args.max_depth if args.max_depth is not None else (150.0 if scared else 80.0),
-        crop=args.crop or ("none" if scared else "garg"),
-        median_scaling=args.median_scaling or scared,
-        post_process=args.post_process,
-        split=args.split,
-    )
-    entries = layout.split(args.split)
+    layout, cfg, entries, summary = _evaluation_protocol(args)
     from depthstream.data.formats import held_out_note
 
     split_note = held_out_note(layout, args.split)  # refuses a split that holds train / val frames
@@ -244,12 +296,16 @@ def _evaluate(args: argparse.Namespace) -> None:
         frames: dict[str, set[int]] = {}
         for e in entries:
             frames.setdefault(e.sequence, set()).add(e.frame)
-        report = evaluate_online(streamer.step, streamer.reset, layout, sequences, cfg, frames, progress=progress,
-                                 on_frame=collector)
+        step = _at_network_size(streamer.step, predictor.input_size)
+        report = evaluate_online(step, streamer.reset, layout, sequences, cfg, frames, progress=progress, on_frame=collector)
     else:
-        report = evaluate_offline(predictor.predict, layout, entries, cfg, progress=progress, on_frame=collector)
+        predict = _at_network_size(predictor.predict, predictor.input_size)
+        report = evaluate_offline(predict, layout, entries, cfg, progress=progress, on_frame=collector)
+    stereo = predictor.output == "stereo_disparity"
+    mode = "stereo" if stereo else ("online" if args.online or predictor.stateful else "offline")
+    report.protocol = {**summary, "format": args.format, "split": cfg.split, "post_process": cfg.post_process, "mode": mode}
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"eval_{args.split}"
-    write_report(report, out, protocol=_protocol(args, cfg, predictor))
+    write_report(report, out)
     collector.write(out)
     print(report.markdown())
     print(f"metrics written to {report.json_path} and {report.markdown_path}")
@@ -276,19 +332,6 @@ def _evaluate(args: argparse.Namespace) -> None:
     _report_hint(out, args.report)
 
 
-def _protocol(args: argparse.Namespace, cfg, predictor) -> dict:
-    """What ``metrics.json`` records of the protocol (the report names it)."""
-    scared = args.format == "scared"
-    mode = "stereo" if predictor.output == "stereo_disparity" else (
-        "online" if args.online or predictor.stateful else "offline")
-    return {
-        "name": "SCARED (AF-SfMLearner)" if scared else "Eigen (monodepth2)",
-        "format": args.format, "split": cfg.split, "crop": cfg.crop, "min_depth": cfg.min_depth,
-        "max_depth": cfg.max_depth, "median_scaling": cfg.median_scaling, "post_process": cfg.post_process,
-        "depth_source": args.depth_source, "mode": mode,
-    }
-
-
 def _report_hint(folder: Path, write: bool) -> None:
     """Write ``<folder>/report.html`` (``--report``) or print the command that writes it."""
     if os.environ.get("RANK", "0") != "0":  # under torchrun only rank 0 writes (and says so)
@@ -299,6 +342,15 @@ def _report_hint(folder: Path, write: bool) -> None:
         print(f"report written to {write_html_report(folder)}")
     else:
         print(f"HTML report: depthstream report {folder}")
+
+
+def _at_network_size(predict, size: tuple[int, int]):
+    """``predict`` fed the image already resized to the network's ``size`` (the predictor's own
+    ``resize_to_network``), so it returns depth at the network's resolution and the evaluation
+    runner resizes it to the ground truth as its protocol says (monodepth2: the disparity)."""
+    from depthstream.inference.predictor import resize_to_network, to_tensor_image
+
+    return lambda image: predict(resize_to_network(to_tensor_image(image), size)[0])
 
 
 def _predict(args: argparse.Namespace) -> None:
