@@ -222,3 +222,136 @@ def render_preview(
         path.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(out).save(path)
     return out
+
+
+def cube_mask(observed: np.ndarray) -> np.ndarray:
+    """Marching-cubes mask of the cubes whose eight corners are all observed.
+
+    scikit-image tests its mask at a cube's far corner: the cube spanning samples
+    ``(i..i+1, j..j+1, k..k+1)`` is meshed when ``mask[i+1, j+1, k+1]`` is set. Leading
+    axes are batch axes (one independent grid each, e.g. one voxel block with its
+    1-voxel overlap), so no cube spans two grids once they are stacked along axis 0.
+
+    Args:
+        observed: ``(..., X, Y, Z)`` bool, True where a voxel holds an observation.
+
+    Returns:
+        ``(..., X, Y, Z)`` bool (False on every grid's first slice along each axis).
+    """
+    o = observed
+    cube = np.zeros_like(o)
+    cube[..., 1:, 1:, 1:] = (
+        o[..., :-1, :-1, :-1]
+        & o[..., 1:, :-1, :-1]
+        & o[..., :-1, 1:, :-1]
+        & o[..., :-1, :-1, 1:]
+        & o[..., 1:, 1:, :-1]
+        & o[..., 1:, :-1, 1:]
+        & o[..., :-1, 1:, 1:]
+        & o[..., 1:, 1:, 1:]
+    )
+    return cube
+
+
+def marching_cubes_observed(
+    tsdf: np.ndarray, observed: np.ndarray, what: str, cube: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Zero level set of a TSDF grid, meshed only over fully observed cubes.
+
+    Unobserved voxels are set to +1 and masked out with :func:`cube_mask` (a voxel
+    behind the truncation band is never observed; letting marching cubes see it would
+    create a phantom surface one truncation distance behind the real one). Faces are
+    oriented with their normals towards free space (positive TSDF).
+
+    Args:
+        tsdf: ``(X, Y, Z)`` float TSDF.
+        observed: ``(X, Y, Z)`` bool.
+        what: the caller's name, for the error message.
+        cube: the cubes to mesh (:func:`cube_mask`'s convention); default
+            ``cube_mask(observed)``.
+
+    Returns:
+        ``(verts, faces)``: ``(V, 3)`` float32 grid coordinates and ``(F, 3)`` int64
+        vertex indices.
+
+    Raises:
+        ValueError: no fully observed cube, or no zero crossing among observed voxels.
+    """
+    from skimage.measure import marching_cubes
+
+    volume = np.where(observed, tsdf, 1.0).astype(np.float32)
+    cube = cube_mask(observed) if cube is None else cube
+    values = volume[observed]
+    if not cube.any() or not (values <= 0).any() or not (values > 0).any():
+        raise ValueError(
+            f"{what}: no surface in the volume (nothing integrated or no zero crossing)"
+        )
+    verts, faces, _, _ = marching_cubes(
+        volume, level=0.0, mask=cube, gradient_direction="descent", allow_degenerate=False
+    )
+    return verts.astype(np.float32), faces.astype(np.int64)
+
+
+def marching_cubes_blocks(
+    tsdf: np.ndarray, observed: np.ndarray, what: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`marching_cubes_observed` of many small grids (voxel blocks) in one call.
+
+    The ``N`` grids are tiled into a near-cubic 3D arrangement (so grid coordinates stay
+    as small as a dense volume's and keep float32 precision); :func:`cube_mask` leaves
+    out every cube spanning two tiles, so each grid is meshed on its own.
+
+    Args:
+        tsdf: ``(N, m, m, m)`` float TSDF.
+        observed: ``(N, m, m, m)`` bool.
+        what: the caller's name, for the error message.
+
+    Returns:
+        ``(grid, local, faces)``: ``(V,)`` int64 grid of each vertex, ``(V, 3)`` float64
+        vertex coordinates inside its grid and ``(F, 3)`` int64 vertex indices.
+    """
+    n, m = tsdf.shape[0], tsdf.shape[1]
+    gx = gy = max(1, math.ceil(n ** (1 / 3)))
+    gz = math.ceil(n / (gx * gy))
+    pad = gx * gy * gz - n
+
+    def tile(a: np.ndarray, fill) -> np.ndarray:
+        a = np.concatenate([a, np.full((pad, m, m, m), fill, a.dtype)]) if pad else a
+        a = a.reshape(gx, gy, gz, m, m, m).transpose(0, 3, 1, 4, 2, 5)
+        return a.reshape(gx * m, gy * m, gz * m)
+
+    verts, faces = marching_cubes_observed(
+        tile(tsdf, 1.0), tile(observed, False), what, cube=tile(cube_mask(observed), False)
+    )
+    t = np.floor(verts / m).astype(np.int64)
+    local = verts.astype(np.float64) - t * m
+    return (t[:, 0] * gy + t[:, 1]) * gz + t[:, 2], local, faces
+
+
+def weld_vertices(
+    verts: np.ndarray, faces: np.ndarray, tol: float = 1e-3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge vertices closer than about ``tol`` (e.g. the copies two voxel blocks make of
+    a vertex on their seam, equal up to float32 rounding) and drop the faces that collapse.
+
+    Vertices are merged when they round to the same point of a grid of spacing ``tol``.
+
+    Args:
+        verts: ``(V, 3)`` vertices (in voxel units for the default ``tol``).
+        faces: ``(F, 3)`` indices into ``verts``.
+        tol: merge distance.
+
+    Returns:
+        ``(unique_verts, faces, first)``: ``(U, 3)`` vertices in order of first use,
+        ``(F', 3)`` re-indexed faces without collapsed ones and ``(U,)`` the index in
+        ``verts`` of each kept vertex.
+    """
+    q = np.rint(verts / tol).astype(np.int64)
+    _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # keep the marching-cubes order (deterministic files)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    kept = first[order]
+    f = rank[inverse.reshape(-1)][faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    return verts[kept], f, kept

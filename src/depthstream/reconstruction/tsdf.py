@@ -25,14 +25,150 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from depthstream.geometry.camera import project, transform_points
 from depthstream.geometry.pose import invert_transform
+from depthstream.reconstruction.mesh import (
+    marching_cubes_blocks,
+    marching_cubes_observed,
+    weld_vertices,
+)
 from depthstream.reconstruction.pointcloud import colors_to_uint8, depth_to_points
+
+
+@dataclass
+class FrameInputs:
+    """One frame checked and moved to the fusion device (see :func:`prepare_frame`).
+
+    Attributes:
+        depth: ``(H·W,)`` float32 z-depth, 0 where invalid (``<= 0`` or non-finite).
+        height, width: image size.
+        K: ``(3, 3)`` float64 intrinsics.
+        T_cam_world: ``(4, 4)`` float64 world-to-camera transform.
+        color: ``(H·W, 3)`` float32 colour in ``[0, 255]``, or None.
+        T_world_cam: ``(4, 4)`` float64 camera-to-world pose.
+    """
+
+    depth: Tensor
+    height: int
+    width: int
+    K: Tensor
+    T_cam_world: Tensor
+    color: Tensor | None
+    T_world_cam: Tensor
+
+    def world_to_pixel(self) -> tuple[Tensor, Tensor]:
+        """``(K·R, K·t)`` in float32: ``(3, 3)`` and ``(3,)`` mapping a world point ``X`` to
+        homogeneous pixel coordinates ``K (R X + t) = (z·u, z·v, z)``."""
+        KR = self.K @ self.T_cam_world[:3, :3]
+        Kt = self.K @ self.T_cam_world[:3, 3]
+        return KR.float(), Kt.float()
+
+
+def prepare_frame(
+    depth: Tensor, K: Tensor, T_world_cam: Tensor, color: Tensor | None, device, what: str
+) -> FrameInputs:
+    """Check a frame's depth / intrinsics / pose / colour and put them on ``device``.
+
+    Args:
+        depth: ``(H, W)`` (or ``(1, H, W)``) z-depth.
+        K: ``(3, 3)`` intrinsics.
+        T_world_cam: ``(4, 4)`` camera-to-world pose.
+        color: optional ``(H, W, 3)`` (uint8, or float ``[0, 1]`` / ``[0, 255]``).
+        device: the volume's device.
+        what: the caller's name, for error messages.
+
+    Returns:
+        :class:`FrameInputs`.
+    """
+    depth = torch.as_tensor(depth)
+    if depth.dim() == 3 and depth.shape[0] == 1:
+        depth = depth[0]
+    if depth.dim() != 2:
+        raise ValueError(f"{what}: depth must be (H, W), got {tuple(depth.shape)}")
+    h, w = depth.shape
+    depth = depth.to(device, torch.float32)
+    depth = torch.where(torch.isfinite(depth) & (depth > 0), depth, 0.0).reshape(-1)
+    K = torch.as_tensor(K, device=device).to(torch.float64).reshape(3, 3)
+    T = torch.as_tensor(T_world_cam, device=device).to(torch.float64).reshape(1, 4, 4)
+    col = None
+    if color is not None:
+        color = torch.as_tensor(color, device=device)
+        if color.shape != (h, w, 3):
+            raise ValueError(f"{what}: color must be ({h}, {w}, 3), got {tuple(color.shape)}")
+        col = colors_to_uint8(color).reshape(-1, 3).float()
+    return FrameInputs(depth, h, w, K, invert_transform(T)[0], col, T[0])
+
+
+def projective_tsdf(hom: Tensor, frame: FrameInputs, trunc: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Projective truncated signed distance of voxels (the module docstring's rule).
+
+    A voxel projects to its nearest pixel (``floor(u + 0.5)``, ``floor(v + 0.5)``), reads
+    its depth ``D`` and has ``sdf = D - z``; it is observed where it is in front of the
+    camera, inside the image, ``D`` is valid and ``sdf >= -trunc``.
+
+    Args:
+        hom: ``(..., 3)`` homogeneous pixel coordinates ``(z·u, z·v, z)`` of voxel centres.
+        frame: the frame (:func:`prepare_frame`).
+        trunc: truncation distance.
+
+    Returns:
+        ``(obs, ok, pixel)``: ``(...)`` observation ``min(1, sdf / trunc)``, bool mask of
+        observed voxels and int64 flat pixel index (clamped into the image).
+    """
+    z = hom[..., 2]
+    zc = z.clamp(min=1e-7)
+    u = hom[..., 0] / zc + 0.5
+    v = hom[..., 1] / zc + 0.5
+    ok = (z > 0) & (u >= 0) & (u < frame.width) & (v >= 0) & (v < frame.height)
+    # u, v >= 0 where ok, so truncation is the floor there; elsewhere any pixel will do
+    ui = u.clamp(0, frame.width - 1).to(torch.int64)
+    vi = v.clamp(0, frame.height - 1).to(torch.int64)
+    pixel = vi * frame.width + ui
+    d = frame.depth[pixel]
+    sdf = d - z
+    ok &= (d > 0) & (sdf >= -trunc)
+    return (sdf / trunc).clamp(max=1.0), ok, pixel
+
+
+def running_average(
+    tsdf: Tensor,
+    weight_sum: Tensor,
+    color: Tensor | None,
+    obs: Tensor,
+    ok: Tensor,
+    pixel: Tensor,
+    frame_color: Tensor | None,
+    weight: float,
+) -> tuple[Tensor, Tensor, Tensor | None]:
+    """Curless & Levoy's update where ``ok``: ``tsdf ← (W·tsdf + w·obs) / (W + w)``,
+    ``W ← W + w``, colour alike; elsewhere the values are kept.
+
+    Args:
+        tsdf, weight_sum: ``(...)`` current values.
+        color: ``(..., 3)`` current colours, or None to skip colour.
+        obs, ok, pixel: :func:`projective_tsdf`'s outputs.
+        frame_color: ``(H·W, 3)`` frame colours (or None).
+        weight: the observation's weight.
+
+    Returns:
+        ``(tsdf, weight_sum, color)``, new tensors of the input shapes.
+    """
+    w_new = torch.where(ok, weight_sum + weight, weight_sum)
+    t_new = torch.where(ok, (tsdf * weight_sum + obs * weight) / w_new, tsdf)
+    c_new = None
+    if color is not None and frame_color is not None:
+        c_obs = frame_color[pixel]
+        c_new = torch.where(
+            ok[..., None],
+            (color * weight_sum[..., None] + c_obs * weight) / w_new[..., None],
+            color,
+        )
+    return t_new, w_new, c_new
 
 
 class TSDFVolume:
@@ -116,7 +252,8 @@ class TSDFVolume:
         color: Tensor | None = None,
         weight: float = 1.0,
     ) -> None:
-        """Fuse one depth map (Curless & Levoy running weighted average).
+        """Fuse one depth map into every voxel of the box (Curless & Levoy running weighted
+        average, see the module docstring).
 
         Args:
             depth: ``(H, W)`` z-depth; pixels ``<= 0`` or non-finite are ignored.
@@ -125,60 +262,34 @@ class TSDFVolume:
             color: optional ``(H, W, 3)`` image (uint8, or float ``[0, 1]`` / ``[0, 255]``).
             weight: weight of this observation.
         """
-        depth = torch.as_tensor(depth)
-        if depth.dim() == 3 and depth.shape[0] == 1:
-            depth = depth[0]
-        if depth.dim() != 2:
-            raise ValueError(
-                f"TSDFVolume.integrate: depth must be (H, W), got {tuple(depth.shape)}"
-            )
-        h, w = depth.shape
-        dev = self.device
-        depth = depth.to(dev, torch.float32)
-        K = torch.as_tensor(K, dtype=torch.float32, device=dev).reshape(1, 3, 3)
-        T_cam_world = invert_transform(
-            torch.as_tensor(T_world_cam, dtype=torch.float32, device=dev).reshape(1, 4, 4)
-        )
-        col = None
-        if color is not None:
-            color = torch.as_tensor(color, device=dev)
-            if color.shape != (h, w, 3):
-                raise ValueError(
-                    f"TSDFVolume.integrate: color must be ({h}, {w}, 3), got {tuple(color.shape)}"
-                )
-            col = colors_to_uint8(color).reshape(-1, 3).float()
-        depth_flat = depth.reshape(-1)
+        frame = prepare_frame(depth, K, T_world_cam, color, self.device, "TSDFVolume.integrate")
+        KR, Kt = frame.world_to_pixel()
         tsdf, wvol, cvol = self.tsdf.view(-1), self.weight.view(-1), self.color.view(-1, 3)
         n_vox = tsdf.numel()
         for start in range(0, n_vox, self.chunk):
-            idx = torch.arange(start, min(start + self.chunk, n_vox), device=dev)
-            pts = self.voxel_centers(idx).T.unsqueeze(0)  # (1, 3, N)
-            pix, z = project(transform_points(T_cam_world, pts), K)
-            u = torch.floor(pix[0, 0] + 0.5)
-            v = torch.floor(pix[0, 1] + 0.5)
-            z = z[0, 0]
-            ok = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-            pixel = (v.clamp(0, h - 1) * w + u.clamp(0, w - 1)).long()
-            d = depth_flat[pixel]
-            sdf = d - z
-            ok &= torch.isfinite(d) & (d > 0) & (sdf >= -self.trunc)
+            stop = min(start + self.chunk, n_vox)
+            centres = self.voxel_centers(torch.arange(start, stop, device=self.device))
+            hom = centres @ KR.T + Kt  # (N, 3): (z·u, z·v, z)
+            obs, ok, pixel = projective_tsdf(hom, frame, self.trunc)
             if not bool(ok.any()):
                 continue
-            sel = idx[ok]
-            obs = (sdf[ok] / self.trunc).clamp(max=1.0)
-            w_old = wvol[sel]
-            w_new = w_old + weight
-            tsdf[sel] = (tsdf[sel] * w_old + obs * weight) / w_new
-            if col is not None:
-                cvol[sel] = (cvol[sel] * w_old[:, None] + col[pixel[ok]] * weight) / w_new[:, None]
-            wvol[sel] = w_new
+            t, w, c = running_average(
+                tsdf[start:stop],
+                wvol[start:stop],
+                cvol[start:stop] if frame.color is not None else None,
+                obs,
+                ok,
+                pixel,
+                frame.color,
+                weight,
+            )
+            tsdf[start:stop], wvol[start:stop] = t, w
+            if c is not None:
+                cvol[start:stop] = c
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The fused surface: marching cubes at level 0 over the fully observed cubes.
-
-        Unobserved voxels (weight 0) are set to +1 and every cube with an unobserved
-        corner is masked out (see the module docstring). Faces are oriented with their
-        normals towards free space (positive TSDF).
+        """The fused surface: marching cubes at level 0 over the fully observed cubes
+        (:func:`~depthstream.reconstruction.mesh.marching_cubes_observed`).
 
         Returns:
             ``(verts, faces, colors)``: ``(V, 3)`` float32 world positions, ``(F, 3)`` int64
@@ -187,29 +298,9 @@ class TSDFVolume:
         Raises:
             ValueError: nothing was integrated, or the volume holds no zero crossing.
         """
-        from skimage.measure import marching_cubes
-
         observed = (self.weight > 0).cpu().numpy()
-        volume = np.where(observed, self.tsdf.cpu().numpy(), 1.0).astype(np.float32)
-        # scikit-image tests its mask at the cube's far corner: the cube spanning voxels
-        # (i..i+1, j..j+1, k..k+1) is meshed when mask[i+1, j+1, k+1] is set.
-        cube = np.zeros_like(observed)
-        cube[1:, 1:, 1:] = (
-            observed[:-1, :-1, :-1]
-            & observed[1:, :-1, :-1]
-            & observed[:-1, 1:, :-1]
-            & observed[:-1, :-1, 1:]
-            & observed[1:, 1:, :-1]
-            & observed[1:, :-1, 1:]
-            & observed[:-1, 1:, 1:]
-            & observed[1:, 1:, 1:]
-        )
-        if not cube.any() or not (volume[observed] <= 0).any() or not (volume[observed] > 0).any():
-            raise ValueError(
-                "TSDFVolume.extract_mesh: no surface in the volume (nothing integrated or no zero crossing)"
-            )
-        verts, faces, _, _ = marching_cubes(
-            volume, level=0.0, mask=cube, gradient_direction="descent", allow_degenerate=False
+        verts, faces = marching_cubes_observed(
+            self.tsdf.cpu().numpy(), observed, "TSDFVolume.extract_mesh"
         )
         idx = np.clip(np.rint(verts).astype(np.int64), 0, np.array(self.dims) - 1)
         colors = (
@@ -219,6 +310,317 @@ class TSDFVolume:
         )
         world = self.origin.cpu().numpy() + verts.astype(np.float32) * self.voxel_size
         return world.astype(np.float32), faces.astype(np.int64), colors
+
+
+#: Block coordinates are packed into one int64 key with this many bits per axis (signed).
+_KEY_BITS = 21
+_KEY_HALF = 1 << (_KEY_BITS - 1)
+
+
+def block_keys(coords: Tensor) -> Tensor:
+    """Pack ``(..., 3)`` int64 block coordinates (each in ``[-2²⁰, 2²⁰)``) into ``(...)``
+    int64 keys whose order is the lexicographic order of ``(x, y, z)``."""
+    c = coords + _KEY_HALF
+    return (c[..., 0] << (2 * _KEY_BITS)) | (c[..., 1] << _KEY_BITS) | c[..., 2]
+
+
+def key_coords(keys: Tensor) -> Tensor:
+    """Inverse of :func:`block_keys`: ``(...)`` int64 keys → ``(..., 3)`` block coordinates."""
+    mask = (1 << _KEY_BITS) - 1
+    return torch.stack(
+        [keys >> (2 * _KEY_BITS), (keys >> _KEY_BITS) & mask, keys & mask], dim=-1
+    ) - _KEY_HALF
+
+
+class SparseTSDFVolume:
+    """A TSDF held in voxel blocks allocated only near observed surfaces (voxel hashing).
+
+    The voxel lattice is that of :class:`TSDFVolume` with the same ``origin``: voxel
+    ``(i, j, k)`` (any integers) has its centre at ``origin + (i, j, k) · voxel_size``.
+    Voxels live in blocks of ``block_size³``; block ``b`` holds voxels
+    ``b · block_size + [0, block_size)³``. As in voxel hashing (Nießner et al., "Real-time
+    3D Reconstruction at Scale using Voxel Hashing", 2013) and Open3D's
+    ``ScalableTSDFVolume``, each frame
+
+    1. back-projects its valid pixels (every ``alloc_stride``-th; 1 = all) and allocates
+       every block holding a voxel within ``trunc`` of one of those points (per axis, so
+       the ``± trunc`` box around each point), found in a sorted key index;
+    2. fuses the frame into all voxels of exactly those blocks with the rule of
+       :class:`TSDFVolume` (:func:`projective_tsdf`, :func:`running_average`), one
+       vectorised pass over ``(blocks, block_size³)`` voxels.
+
+    Memory is ``20 bytes`` per allocated voxel (tsdf, weight, RGB as float32) and grows
+    with the observed surface, not with the scene's bounding box. Unlike the dense box, a
+    frame does not update allocated blocks it sees only as free space far in front of its
+    surface (as Open3D's scalable volume); with consistent depth this changes the mesh
+    only where a surface is seen at grazing angles.
+
+    Args:
+        voxel_size: edge length of a voxel (world units).
+        trunc: truncation distance; default ``4 · voxel_size``.
+        origin: ``(3,)`` world position of the centre of voxel ``(0, 0, 0)``.
+        block_size: voxels along a block's edge.
+        device: where the blocks (and the fusion) live.
+        alloc_stride: pixel subsampling of the allocation's back-projection.
+        chunk: blocks fused at once (bounds the working memory).
+    """
+
+    def __init__(
+        self,
+        voxel_size: float,
+        trunc: float | None = None,
+        origin=(0.0, 0.0, 0.0),
+        block_size: int = 8,
+        device: torch.device | str | None = None,
+        alloc_stride: int = 1,
+        chunk: int = 4096,
+    ) -> None:
+        if not voxel_size > 0:
+            raise ValueError(f"SparseTSDFVolume: voxel_size must be > 0, got {voxel_size}")
+        if int(block_size) != block_size or block_size < 2:
+            raise ValueError(f"SparseTSDFVolume: block_size must be an integer >= 2, got {block_size}")
+        if int(alloc_stride) != alloc_stride or alloc_stride < 1:
+            raise ValueError(f"SparseTSDFVolume: alloc_stride must be >= 1, got {alloc_stride}")
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.voxel_size = float(voxel_size)
+        self.trunc = float(trunc) if trunc is not None else 4.0 * self.voxel_size
+        if not self.trunc > 0:
+            raise ValueError(f"SparseTSDFVolume: trunc must be > 0, got {trunc}")
+        self.origin = torch.as_tensor(origin, dtype=torch.float64, device=self.device).reshape(3)
+        self.block_size = int(block_size)
+        self.alloc_stride = int(alloc_stride)
+        self.chunk = int(chunk)
+        n = self.block_size**3
+        dev = self.device
+        self.block_coords = torch.zeros((0, 3), dtype=torch.int64, device=dev)
+        self._keys = torch.zeros(0, dtype=torch.int64, device=dev)  # sorted
+        self._slots = torch.zeros(0, dtype=torch.int64, device=dev)  # block of each key
+        self.tsdf = torch.ones((0, n), dtype=torch.float32, device=dev)
+        self.weight = torch.zeros((0, n), dtype=torch.float32, device=dev)
+        self.color = torch.zeros((0, n, 3), dtype=torch.float32, device=dev)
+        r = torch.arange(self.block_size, device=dev)
+        self._local = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(n, 3)
+
+    @property
+    def num_blocks(self) -> int:
+        """Number of allocated blocks."""
+        return int(self.block_coords.shape[0])
+
+    @property
+    def num_voxels(self) -> int:
+        """Number of allocated voxels (``num_blocks · block_size³``)."""
+        return self.num_blocks * self.block_size**3
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the blocks (tsdf, weight, colour and the block index)."""
+        tensors = (self.tsdf, self.weight, self.color, self.block_coords, self._keys, self._slots)
+        return sum(t.numel() * t.element_size() for t in tensors)
+
+    def blocks_near(self, points: Tensor) -> Tensor:
+        """Block coordinates ``(M, 3)`` (unique, in key order) of the blocks holding a voxel
+        within ``trunc`` of some point, per axis: voxel ``i`` with
+        ``|origin + i · voxel_size - p| <= trunc`` on every axis.
+
+        Args:
+            points: ``(P, 3)`` world points.
+        """
+        p = (points.to(self.device, torch.float64) - self.origin) / self.voxel_size
+        r = self.trunc / self.voxel_size
+        lo = torch.ceil(p - r).to(torch.int64)  # first / last voxel of each point's box
+        hi = torch.floor(p + r).to(torch.int64)
+        nonempty = (lo <= hi).all(1)
+        b_lo = torch.div(lo[nonempty], self.block_size, rounding_mode="floor")
+        b_hi = torch.div(hi[nonempty], self.block_size, rounding_mode="floor")
+        if b_lo.numel() == 0:
+            return b_lo
+        if bool((b_lo < -_KEY_HALF).any()) or bool((b_hi >= _KEY_HALF).any()):
+            raise ValueError(
+                "SparseTSDFVolume: a point lies more than 2^20 blocks from the origin; "
+                "use a larger voxel_size or an origin nearer the scene."
+            )
+        # neighbouring pixels mostly share their block box: drop consecutive repeats first
+        k_lo, k_hi = block_keys(b_lo), block_keys(b_hi)
+        keep = torch.ones_like(k_lo, dtype=torch.bool)
+        keep[1:] = (k_lo[1:] != k_lo[:-1]) | (k_hi[1:] != k_hi[:-1])
+        b_lo, span = b_lo[keep], (b_hi - b_lo)[keep]
+        s = int(span.max()) + 1
+        r = torch.arange(s, device=self.device)
+        offsets = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+        cand = b_lo[:, None] + torch.minimum(offsets[None], span[:, None])  # (P', s³, 3)
+        return key_coords(torch.unique(block_keys(cand.reshape(-1, 3))))
+
+    def allocate(self, coords: Tensor) -> Tensor:
+        """Slots (rows of :attr:`tsdf` ...) of the blocks ``coords`` ``(M, 3)``, allocating the
+        missing ones (tsdf 1, weight 0, colour 0); the slots come in the order of ``coords``."""
+        keys = block_keys(coords)
+        n = self._keys.numel()
+        pos = torch.searchsorted(self._keys, keys).clamp(max=max(n - 1, 0))
+        found = (self._keys[pos] == keys) if n else torch.zeros_like(keys, dtype=torch.bool)
+        slots = torch.where(found, self._slots[pos] if n else pos, -1)
+        missing = ~found
+        n_new = int(missing.sum())
+        if n_new:
+            new_slots = torch.arange(self.num_blocks, self.num_blocks + n_new, device=self.device)
+            slots[missing] = new_slots
+            self._grow(n_new)
+            self.block_coords = torch.cat([self.block_coords, coords[missing]])
+            all_keys = torch.cat([self._keys, keys[missing]])
+            self._keys, order = torch.sort(all_keys)
+            self._slots = torch.cat([self._slots, new_slots])[order]
+        return slots
+
+    def _grow(self, n_new: int) -> None:
+        """Append ``n_new`` empty blocks to the storage (capacity doubles, amortised O(1))."""
+        need = self.num_blocks + n_new
+        cap = self.tsdf.shape[0]
+        if need > cap:
+            cap = max(need, 2 * cap, 64)
+            for name, fill in (("tsdf", 1.0), ("weight", 0.0), ("color", 0.0)):
+                old = getattr(self, name)
+                new = torch.full((cap, *old.shape[1:]), fill, dtype=old.dtype, device=self.device)
+                new[: self.num_blocks] = old[: self.num_blocks]
+                setattr(self, name, new)
+
+    def lookup(self, ijk: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Values of the voxels ``ijk`` ``(N, 3)`` (integer lattice indices): ``(tsdf, weight,
+        color)`` ``(N,)``, ``(N,)``, ``(N, 3)``; unallocated voxels read ``(1, 0, 0)``."""
+        ijk = torch.as_tensor(ijk, device=self.device).to(torch.int64)
+        b = torch.div(ijk, self.block_size, rounding_mode="floor")
+        local = ijk - b * self.block_size
+        flat = (local[:, 0] * self.block_size + local[:, 1]) * self.block_size + local[:, 2]
+        slot = self._find(b)
+        have = slot >= 0
+        s = slot.clamp(min=0)
+        tsdf = torch.where(have, self.tsdf[s, flat] if self.num_blocks else 1.0, 1.0)
+        weight = torch.where(have, self.weight[s, flat] if self.num_blocks else 0.0, 0.0)
+        color = torch.where(have[:, None], self.color[s, flat] if self.num_blocks else 0.0, 0.0)
+        return tsdf, weight, color
+
+    def _find(self, coords: Tensor) -> Tensor:
+        """Slots ``(M,)`` of the blocks ``coords`` ``(M, 3)``, -1 where not allocated."""
+        n = self._keys.numel()
+        if n == 0:
+            return torch.full(coords.shape[:1], -1, dtype=torch.int64, device=self.device)
+        keys = block_keys(coords)
+        pos = torch.searchsorted(self._keys, keys).clamp(max=n - 1)
+        return torch.where(self._keys[pos] == keys, self._slots[pos], -1)
+
+    @torch.no_grad()
+    def integrate(
+        self,
+        depth: Tensor,
+        K: Tensor,
+        T_world_cam: Tensor,
+        color: Tensor | None = None,
+        weight: float = 1.0,
+    ) -> None:
+        """Fuse one depth map: allocate the blocks near its back-projected points and
+        update their voxels (Curless & Levoy running weighted average).
+
+        Args:
+            depth: ``(H, W)`` z-depth; pixels ``<= 0`` or non-finite are ignored.
+            K: ``(3, 3)`` intrinsics of the depth map.
+            T_world_cam: ``(4, 4)`` camera-to-world pose.
+            color: optional ``(H, W, 3)`` image (uint8, or float ``[0, 1]`` / ``[0, 255]``).
+            weight: weight of this observation.
+        """
+        frame = prepare_frame(
+            depth, K, T_world_cam, color, self.device, "SparseTSDFVolume.integrate"
+        )
+        depth_map = frame.depth.reshape(frame.height, frame.width).double()
+        points, _ = depth_to_points(depth_map, frame.K, frame.T_world_cam, stride=self.alloc_stride)
+        if points.numel() == 0:
+            return
+        slots = self.allocate(self.blocks_near(points))
+        KR, Kt = frame.world_to_pixel()
+        step = (KR.double() * self.voxel_size).float()
+        local = self._local.float() @ step.T  # (n, 3) offsets of a block's voxels
+        for start in range(0, slots.numel(), self.chunk):
+            sl = slots[start : start + self.chunk]
+            base = self.origin + (self.block_coords[sl] * self.block_size).double() * self.voxel_size
+            hom = (base @ KR.double().T + Kt.double()).float()[:, None, :] + local[None]
+            obs, ok, pixel = projective_tsdf(hom, frame, self.trunc)
+            with_color = frame.color is not None
+            t, w, c = running_average(
+                self.tsdf[sl],
+                self.weight[sl],
+                self.color[sl] if with_color else None,
+                obs,
+                ok,
+                pixel,
+                frame.color,
+                weight,
+            )
+            self.tsdf[sl], self.weight[sl] = t, w
+            if with_color:
+                self.color[sl] = c
+
+    def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fused surface, meshed block by block with a 1-voxel overlap.
+
+        Every block is gathered with the first voxel layer of its seven upper neighbours
+        (``(block_size + 1)³`` samples; a missing neighbour reads as unobserved), the
+        blocks are stacked and meshed in one call of
+        :func:`~depthstream.reconstruction.mesh.marching_cubes_observed` (no cube spans two
+        blocks), and the vertices the blocks share on their seams are welded. The cubes
+        meshed are exactly the dense grid's fully observed cubes, so the mesh is the dense
+        volume's for the same voxel values.
+
+        Returns:
+            ``(verts, faces, colors)``: ``(V, 3)`` float32 world positions, ``(F, 3)`` int64
+            vertex indices and ``(V, 3)`` uint8 colours (of the nearest voxel).
+
+        Raises:
+            ValueError: nothing was integrated, or the volume holds no zero crossing.
+        """
+        if self.num_blocks == 0:
+            raise ValueError(
+                "SparseTSDFVolume.extract_mesh: no surface in the volume (nothing integrated)"
+            )
+        tsdf, weight, color = self._blocks_with_overlap()
+        block, local, faces = marching_cubes_blocks(
+            tsdf.cpu().numpy(), (weight > 0).cpu().numpy(), "SparseTSDFVolume.extract_mesh"
+        )
+        base = self.block_coords.cpu().numpy()[block] * self.block_size
+        grid, faces, kept = weld_vertices(base + local, faces)  # lattice coordinates
+        block, base = block[kept], base[kept]
+        near = np.clip(np.rint(grid).astype(np.int64) - base, 0, self.block_size)
+        idx = torch.as_tensor(np.concatenate([block[:, None], near], 1).T, device=self.device)
+        colors = colors_to_uint8(color[tuple(idx)]).cpu().numpy()
+        world = self.origin.cpu().numpy() + grid * self.voxel_size
+        return world.astype(np.float32), faces, colors
+
+    def _blocks_with_overlap(self) -> tuple[Tensor, Tensor, Tensor]:
+        """``(N, m, m, m)`` tsdf and weight and ``(N, m, m, m, 3)`` colour of every block with
+        the first voxel layer of its upper neighbours, ``m = block_size + 1``."""
+        b, n = self.block_size, self.num_blocks
+        m = b + 1
+        dev = self.device
+        tsdf = torch.ones((n, m, m, m), dtype=torch.float32, device=dev)
+        weight = torch.zeros((n, m, m, m), dtype=torch.float32, device=dev)
+        color = torch.zeros((n, m, m, m, 3), dtype=torch.float32, device=dev)
+        shape = (-1, b, b, b)
+        for dx in (0, 1):
+            for dy in (0, 1):
+                for dz in (0, 1):
+                    off = torch.tensor([dx, dy, dz], device=dev)
+                    slot = self._find(self.block_coords + off) if (dx or dy or dz) else None
+                    src = torch.arange(n, device=dev) if slot is None else slot
+                    have = src >= 0
+                    if not bool(have.any()):
+                        continue
+                    rows, src = torch.nonzero(have).squeeze(1), src[have]
+                    # target region in the overlapped block, source region in the neighbour
+                    tx, ty, tz = (slice(b, m) if d else slice(0, b) for d in (dx, dy, dz))
+                    sx, sy, sz = (slice(0, 1) if d else slice(0, b) for d in (dx, dy, dz))
+                    t = self.tsdf[src].reshape(shape)[:, sx, sy, sz]
+                    w = self.weight[src].reshape(shape)[:, sx, sy, sz]
+                    c = self.color[src].reshape(*shape, 3)[:, sx, sy, sz]
+                    tsdf[rows, tx, ty, tz] = t
+                    weight[rows, tx, ty, tz] = w
+                    color[rows, tx, ty, tz] = c
+        return tsdf, weight, color
 
 
 def bounds_from_frames(
