@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from depthstream.geometry.camera import backproject, transform_points
 from depthstream.geometry.pose import invert_transform
 from depthstream.reconstruction.mesh import (
     marching_cubes_blocks,
@@ -46,14 +47,17 @@ class FrameInputs:
 
     Attributes:
         depth: ``(H·W,)`` float32 z-depth, 0 where invalid (``<= 0`` or non-finite).
+        depth_lookup: the same with ``-inf`` where invalid (so ``D - z`` fails any
+            truncation test there).
         height, width: image size.
         K: ``(3, 3)`` float64 intrinsics.
         T_cam_world: ``(4, 4)`` float64 world-to-camera transform.
-        color: ``(H·W, 3)`` float32 colour in ``[0, 255]``, or None.
+        color: ``(3, H·W)`` float32 colour planes in ``[0, 255]``, or None.
         T_world_cam: ``(4, 4)`` float64 camera-to-world pose.
     """
 
     depth: Tensor
+    depth_lookup: Tensor
     height: int
     width: int
     K: Tensor
@@ -62,11 +66,12 @@ class FrameInputs:
     T_world_cam: Tensor
 
     def world_to_pixel(self) -> tuple[Tensor, Tensor]:
-        """``(K·R, K·t)`` in float32: ``(3, 3)`` and ``(3,)`` mapping a world point ``X`` to
-        homogeneous pixel coordinates ``K (R X + t) = (z·u, z·v, z)``."""
-        KR = self.K @ self.T_cam_world[:3, :3]
-        Kt = self.K @ self.T_cam_world[:3, 3]
-        return KR.float(), Kt.float()
+        """``(A, c)`` float64, ``(3, 3)`` and ``(3,)``: ``A X + c = (z·u', z·v', z)`` for a
+        world point ``X`` at depth ``z`` projecting to pixel ``(u' - ½, v' - ½)`` (the
+        intrinsics shifted by half a pixel, so ``floor(u')`` is the nearest pixel)."""
+        K = self.K.clone()
+        K[:2] += 0.5 * K[2:3]  # u' = u + 0.5, v' = v + 0.5
+        return K @ self.T_cam_world[:3, :3], K @ self.T_cam_world[:3, 3]
 
 
 def prepare_frame(
@@ -91,8 +96,9 @@ def prepare_frame(
     if depth.dim() != 2:
         raise ValueError(f"{what}: depth must be (H, W), got {tuple(depth.shape)}")
     h, w = depth.shape
-    depth = depth.to(device, torch.float32)
-    depth = torch.where(torch.isfinite(depth) & (depth > 0), depth, 0.0).reshape(-1)
+    depth = depth.to(device, torch.float32).reshape(-1)
+    valid = torch.isfinite(depth) & (depth > 0)
+    lookup = torch.where(valid, depth, -math.inf)
     K = torch.as_tensor(K, device=device).to(torch.float64).reshape(3, 3)
     T = torch.as_tensor(T_world_cam, device=device).to(torch.float64).reshape(1, 4, 4)
     col = None
@@ -100,8 +106,10 @@ def prepare_frame(
         color = torch.as_tensor(color, device=device)
         if color.shape != (h, w, 3):
             raise ValueError(f"{what}: color must be ({h}, {w}, 3), got {tuple(color.shape)}")
-        col = colors_to_uint8(color).reshape(-1, 3).float()
-    return FrameInputs(depth, h, w, K, invert_transform(T)[0], col, T[0])
+        col = colors_to_uint8(color).reshape(-1, 3).T.float()
+    return FrameInputs(
+        torch.where(valid, depth, 0.0), lookup, h, w, K, invert_transform(T)[0], col, T[0]
+    )
 
 
 def projective_tsdf(hom: Tensor, frame: FrameInputs, trunc: float) -> tuple[Tensor, Tensor, Tensor]:
@@ -112,27 +120,34 @@ def projective_tsdf(hom: Tensor, frame: FrameInputs, trunc: float) -> tuple[Tens
     camera, inside the image, ``D`` is valid and ``sdf >= -trunc``.
 
     Args:
-        hom: ``(..., 3)`` homogeneous pixel coordinates ``(z·u, z·v, z)`` of voxel centres.
+        hom: ``(3, ...)`` float32 ``(z·u', z·v', z)`` of voxel centres
+            (:meth:`FrameInputs.world_to_pixel`).
         frame: the frame (:func:`prepare_frame`).
         trunc: truncation distance.
 
     Returns:
-        ``(obs, ok, pixel)``: ``(...)`` observation ``min(1, sdf / trunc)``, bool mask of
-        observed voxels and int64 flat pixel index (clamped into the image).
+        ``(obs, ok, pixel)``: ``(...)`` observation ``min(1, sdf / trunc)`` (clamped below
+        at -2 where not observed), bool mask of observed voxels and int32 flat pixel
+        index (clamped into the image).
     """
-    z = hom[..., 2]
-    zc = z.clamp(min=1e-7)
-    u = hom[..., 0] / zc + 0.5
-    v = hom[..., 1] / zc + 0.5
-    ok = (z > 0) & (u >= 0) & (u < frame.width) & (v >= 0) & (v < frame.height)
-    # u, v >= 0 where ok, so truncation is the floor there; elsewhere any pixel will do
-    ui = u.clamp(0, frame.width - 1).to(torch.int64)
-    vi = v.clamp(0, frame.height - 1).to(torch.int64)
-    pixel = vi * frame.width + ui
-    d = frame.depth[pixel]
-    sdf = d - z
-    ok &= (d > 0) & (sdf >= -trunc)
-    return (sdf / trunc).clamp(max=1.0), ok, pixel
+    z = hom[2]
+    inv_z = z.clamp(min=1e-7).reciprocal_()
+    u, v = hom[0] * inv_z, hom[1] * inv_z  # u' = u + 0.5 (shifted intrinsics)
+    # u' in [0, W) <=> clamping it to [0, the float below W] leaves it unchanged; the
+    # clamped value is >= 0, so truncating it is the floor (the nearest pixel)
+    uc = u.clamp(0.0, _float_below(frame.width, u.dtype))
+    vc = v.clamp(0.0, _float_below(frame.height, v.dtype))
+    ok = (uc == u) & (vc == v) & (z > 0)
+    pixel = vc.to(torch.int32).mul_(frame.width).add_(uc.to(torch.int32))
+    sdf = frame.depth_lookup.index_select(0, pixel.reshape(-1)).reshape(z.shape).sub_(z)
+    ok &= sdf >= -trunc  # also False where the depth is invalid (-inf)
+    return sdf.mul_(1.0 / trunc).clamp_(-2.0, 1.0), ok, pixel
+
+
+def _float_below(x: int, dtype: torch.dtype) -> float:
+    """The largest value of ``dtype`` below ``x``."""
+    t = torch.tensor(float(x), dtype=dtype)
+    return float(torch.nextafter(t, torch.zeros_like(t)))
 
 
 def running_average(
@@ -145,29 +160,30 @@ def running_average(
     frame_color: Tensor | None,
     weight: float,
 ) -> tuple[Tensor, Tensor, Tensor | None]:
-    """Curless & Levoy's update where ``ok``: ``tsdf ← (W·tsdf + w·obs) / (W + w)``,
-    ``W ← W + w``, colour alike; elsewhere the values are kept.
+    """Curless & Levoy's update where ``ok``: ``W' = W + w``,
+    ``tsdf ← tsdf + (obs - tsdf) · w / W'`` (= ``(W·tsdf + w·obs) / W'``), colour alike;
+    elsewhere the values are kept.
 
     Args:
         tsdf, weight_sum: ``(...)`` current values.
-        color: ``(..., 3)`` current colours, or None to skip colour.
+        color: ``(3, ...)`` current colours, or None to skip colour.
         obs, ok, pixel: :func:`projective_tsdf`'s outputs.
-        frame_color: ``(H·W, 3)`` frame colours (or None).
+        frame_color: ``(3, H·W)`` frame colours (or None).
         weight: the observation's weight.
 
     Returns:
         ``(tsdf, weight_sum, color)``, new tensors of the input shapes.
     """
-    w_new = torch.where(ok, weight_sum + weight, weight_sum)
-    t_new = torch.where(ok, (tsdf * weight_sum + obs * weight) / w_new, tsdf)
+    w_obs = ok.to(tsdf.dtype)
+    if weight != 1.0:
+        w_obs.mul_(weight)
+    w_new = weight_sum + w_obs
+    gain = w_obs.div_(w_new.clamp(min=1e-30))  # w / W' where observed, else 0
+    t_new = torch.addcmul(tsdf, obs.sub_(tsdf), gain)
     c_new = None
     if color is not None and frame_color is not None:
-        c_obs = frame_color[pixel]
-        c_new = torch.where(
-            ok[..., None],
-            (color * weight_sum[..., None] + c_obs * weight) / w_new[..., None],
-            color,
-        )
+        c_obs = frame_color.index_select(1, pixel.reshape(-1)).reshape(color.shape)
+        c_new = torch.addcmul(color, c_obs.sub_(color), gain)
     return t_new, w_new, c_new
 
 
@@ -263,20 +279,20 @@ class TSDFVolume:
             weight: weight of this observation.
         """
         frame = prepare_frame(depth, K, T_world_cam, color, self.device, "TSDFVolume.integrate")
-        KR, Kt = frame.world_to_pixel()
+        A, c = (m.float() for m in frame.world_to_pixel())
         tsdf, wvol, cvol = self.tsdf.view(-1), self.weight.view(-1), self.color.view(-1, 3)
         n_vox = tsdf.numel()
         for start in range(0, n_vox, self.chunk):
             stop = min(start + self.chunk, n_vox)
             centres = self.voxel_centers(torch.arange(start, stop, device=self.device))
-            hom = centres @ KR.T + Kt  # (N, 3): (z·u, z·v, z)
+            hom = torch.addmm(c[:, None], A, centres.T)  # (3, N)
             obs, ok, pixel = projective_tsdf(hom, frame, self.trunc)
             if not bool(ok.any()):
                 continue
-            t, w, c = running_average(
+            t, w, col = running_average(
                 tsdf[start:stop],
                 wvol[start:stop],
-                cvol[start:stop] if frame.color is not None else None,
+                cvol[start:stop].T if frame.color is not None else None,
                 obs,
                 ok,
                 pixel,
@@ -284,8 +300,8 @@ class TSDFVolume:
                 weight,
             )
             tsdf[start:stop], wvol[start:stop] = t, w
-            if c is not None:
-                cvol[start:stop] = c
+            if col is not None:
+                cvol[start:stop] = col.T
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fused surface: marching cubes at level 0 over the fully observed cubes
@@ -397,7 +413,7 @@ class SparseTSDFVolume:
         self._slots = torch.zeros(0, dtype=torch.int64, device=dev)  # block of each key
         self.tsdf = torch.ones((0, n), dtype=torch.float32, device=dev)
         self.weight = torch.zeros((0, n), dtype=torch.float32, device=dev)
-        self.color = torch.zeros((0, n, 3), dtype=torch.float32, device=dev)
+        self.color = torch.zeros((3, 0, n), dtype=torch.float32, device=dev)  # RGB planes
         r = torch.arange(self.block_size, device=dev)
         self._local = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(n, 3)
 
@@ -423,30 +439,39 @@ class SparseTSDFVolume:
         ``|origin + i · voxel_size - p| <= trunc`` on every axis.
 
         Args:
-            points: ``(P, 3)`` world points.
+            points: ``(P, 3)`` world points (decided in float64).
         """
-        p = (points.to(self.device, torch.float64) - self.origin) / self.voxel_size
+        q = (points.to(self.device, torch.float64) - self.origin) / self.voxel_size
+        return self._blocks_near_grid(q.T.contiguous())
+
+    def _blocks_near_grid(self, q: Tensor) -> Tensor:
+        """:meth:`blocks_near` of points ``q`` ``(3, P)`` given in lattice units,
+        ``(p - origin) / voxel_size`` (float32 or float64)."""
         r = self.trunc / self.voxel_size
-        lo = torch.ceil(p - r).to(torch.int64)  # first / last voxel of each point's box
-        hi = torch.floor(p + r).to(torch.int64)
-        nonempty = (lo <= hi).all(1)
-        b_lo = torch.div(lo[nonempty], self.block_size, rounding_mode="floor")
-        b_hi = torch.div(hi[nonempty], self.block_size, rounding_mode="floor")
-        if b_lo.numel() == 0:
-            return b_lo
-        if bool((b_lo < -_KEY_HALF).any()) or bool((b_hi >= _KEY_HALF).any()):
+        b = float(self.block_size)
+        # blocks of the first and last voxel of each point's box: floor(ceil(q - r) / b)
+        # and floor(floor(q + r) / b) = floor((q + r) / b); exact for integers in float
+        lo = torch.ceil(q - r)
+        if r < 0.5:  # a box may then hold no voxel at all
+            nonempty = (lo <= torch.floor(q + r)).all(0)
+            q, lo = q[:, nonempty], lo[:, nonempty]
+        if q.shape[1] == 0:
+            return torch.zeros((0, 3), dtype=torch.int64, device=self.device)
+        b_lo = lo.div_(b).floor_()
+        b_hi = q.add(r).div_(b).floor_()
+        # neighbouring pixels mostly share their block box: drop consecutive repeats first
+        keep = torch.ones(q.shape[1], dtype=torch.bool, device=self.device)
+        keep[1:] = (b_lo[:, 1:] != b_lo[:, :-1]).any(0) | (b_hi[:, 1:] != b_hi[:, :-1]).any(0)
+        b_lo = b_lo[:, keep].T.to(torch.int64)
+        span = b_hi[:, keep].T.to(torch.int64) - b_lo
+        if bool((b_lo < -_KEY_HALF).any()) or bool((b_lo + span >= _KEY_HALF).any()):
             raise ValueError(
                 "SparseTSDFVolume: a point lies more than 2^20 blocks from the origin; "
                 "use a larger voxel_size or an origin nearer the scene."
             )
-        # neighbouring pixels mostly share their block box: drop consecutive repeats first
-        k_lo, k_hi = block_keys(b_lo), block_keys(b_hi)
-        keep = torch.ones_like(k_lo, dtype=torch.bool)
-        keep[1:] = (k_lo[1:] != k_lo[:-1]) | (k_hi[1:] != k_hi[:-1])
-        b_lo, span = b_lo[keep], (b_hi - b_lo)[keep]
         s = int(span.max()) + 1
-        r = torch.arange(s, device=self.device)
-        offsets = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+        steps = torch.arange(s, device=self.device)
+        offsets = torch.stack(torch.meshgrid(steps, steps, steps, indexing="ij"), -1).reshape(-1, 3)
         cand = b_lo[:, None] + torch.minimum(offsets[None], span[:, None])  # (P', s³, 3)
         return key_coords(torch.unique(block_keys(cand.reshape(-1, 3))))
 
@@ -476,11 +501,12 @@ class SparseTSDFVolume:
         cap = self.tsdf.shape[0]
         if need > cap:
             cap = max(need, 2 * cap, 64)
-            for name, fill in (("tsdf", 1.0), ("weight", 0.0), ("color", 0.0)):
-                old = getattr(self, name)
-                new = torch.full((cap, *old.shape[1:]), fill, dtype=old.dtype, device=self.device)
-                new[: self.num_blocks] = old[: self.num_blocks]
-                setattr(self, name, new)
+            n, k = self.block_size**3, self.num_blocks
+            tsdf = torch.ones((cap, n), dtype=torch.float32, device=self.device)
+            weight = torch.zeros((cap, n), dtype=torch.float32, device=self.device)
+            color = torch.zeros((3, cap, n), dtype=torch.float32, device=self.device)
+            tsdf[:k], weight[:k], color[:, :k] = self.tsdf[:k], self.weight[:k], self.color[:, :k]
+            self.tsdf, self.weight, self.color = tsdf, weight, color
 
     def lookup(self, ijk: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Values of the voxels ``ijk`` ``(N, 3)`` (integer lattice indices): ``(tsdf, weight,
@@ -494,7 +520,7 @@ class SparseTSDFVolume:
         s = slot.clamp(min=0)
         tsdf = torch.where(have, self.tsdf[s, flat] if self.num_blocks else 1.0, 1.0)
         weight = torch.where(have, self.weight[s, flat] if self.num_blocks else 0.0, 0.0)
-        color = torch.where(have[:, None], self.color[s, flat] if self.num_blocks else 0.0, 0.0)
+        color = torch.where(have[:, None], self.color[:, s, flat].T if self.num_blocks else 0.0, 0.0)
         return tsdf, weight, color
 
     def _find(self, coords: Tensor) -> Tensor:
@@ -528,33 +554,53 @@ class SparseTSDFVolume:
         frame = prepare_frame(
             depth, K, T_world_cam, color, self.device, "SparseTSDFVolume.integrate"
         )
-        depth_map = frame.depth.reshape(frame.height, frame.width).double()
-        points, _ = depth_to_points(depth_map, frame.K, frame.T_world_cam, stride=self.alloc_stride)
-        if points.numel() == 0:
+        q = self._lattice_points(frame)
+        if q.shape[1] == 0:
             return
-        slots = self.allocate(self.blocks_near(points))
-        KR, Kt = frame.world_to_pixel()
-        step = (KR.double() * self.voxel_size).float()
-        local = self._local.float() @ step.T  # (n, 3) offsets of a block's voxels
+        slots = self.allocate(self._blocks_near_grid(q))
+        self._fuse_blocks(slots, frame, weight)
+
+    def _lattice_points(self, frame: FrameInputs) -> Tensor:
+        """``(3, P)`` float32 back-projections of the frame's valid pixels (every
+        ``alloc_stride``-th) in lattice units, ``(p - origin) / voxel_size``: the points of
+        :func:`~depthstream.reconstruction.pointcloud.depth_to_points`, laid out by axis."""
+        T_grid = frame.T_world_cam.clone()  # T_lattice_world · T_world_cam
+        T_grid[:3] /= self.voxel_size
+        T_grid[:3, 3] -= self.origin / self.voxel_size
+        h, w, s = frame.height, frame.width, self.alloc_stride
+        depth = frame.depth.view(1, 1, h, w)
+        pts = transform_points(T_grid.float()[None], backproject(depth, frame.K.float()[None]))
+        pts = pts.view(3, h, w)[:, ::s, ::s].reshape(3, -1)
+        valid = torch.nonzero(depth[0, 0, ::s, ::s].reshape(-1) > 0).squeeze(1)
+        return pts.index_select(1, valid)
+
+    def _fuse_blocks(self, slots: Tensor, frame: FrameInputs, weight: float) -> None:
+        """Update every voxel of the blocks ``slots`` ``(M,)`` with one frame, ``chunk``
+        blocks at a time: :func:`projective_tsdf` and :func:`running_average` over
+        ``(blocks, block_size³)`` voxels."""
+        A, c = frame.world_to_pixel()
+        # (3, n) pixel-space offsets of a block's voxels from its first voxel
+        local = (A * self.voxel_size).float() @ self._local.T.float()
+        with_color = frame.color is not None
         for start in range(0, slots.numel(), self.chunk):
             sl = slots[start : start + self.chunk]
-            base = self.origin + (self.block_coords[sl] * self.block_size).double() * self.voxel_size
-            hom = (base @ KR.double().T + Kt.double()).float()[:, None, :] + local[None]
+            corner = self.origin + self.block_coords[sl].double() * (self.block_size * self.voxel_size)
+            hom = torch.addmm(c[:, None], A, corner.T).float()[:, :, None] + local[:, None]
             obs, ok, pixel = projective_tsdf(hom, frame, self.trunc)
-            with_color = frame.color is not None
-            t, w, c = running_average(
-                self.tsdf[sl],
-                self.weight[sl],
-                self.color[sl] if with_color else None,
+            t, w, col = running_average(
+                self.tsdf.index_select(0, sl),
+                self.weight.index_select(0, sl),
+                self.color.index_select(1, sl) if with_color else None,
                 obs,
                 ok,
                 pixel,
                 frame.color,
                 weight,
             )
-            self.tsdf[sl], self.weight[sl] = t, w
-            if with_color:
-                self.color[sl] = c
+            self.tsdf.index_copy_(0, sl, t)
+            self.weight.index_copy_(0, sl, w)
+            if col is not None:
+                self.color.index_copy_(1, sl, col)
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fused surface, meshed block by block with a 1-voxel overlap.
@@ -587,7 +633,7 @@ class SparseTSDFVolume:
         block, base = block[kept], base[kept]
         near = np.clip(np.rint(grid).astype(np.int64) - base, 0, self.block_size)
         idx = torch.as_tensor(np.concatenate([block[:, None], near], 1).T, device=self.device)
-        colors = colors_to_uint8(color[tuple(idx)]).cpu().numpy()
+        colors = colors_to_uint8(color[(slice(None), *idx)].T).cpu().numpy()
         world = self.origin.cpu().numpy() + grid * self.voxel_size
         return world.astype(np.float32), faces, colors
 
@@ -599,7 +645,7 @@ class SparseTSDFVolume:
         dev = self.device
         tsdf = torch.ones((n, m, m, m), dtype=torch.float32, device=dev)
         weight = torch.zeros((n, m, m, m), dtype=torch.float32, device=dev)
-        color = torch.zeros((n, m, m, m, 3), dtype=torch.float32, device=dev)
+        color = torch.zeros((3, n, m, m, m), dtype=torch.float32, device=dev)
         shape = (-1, b, b, b)
         for dx in (0, 1):
             for dy in (0, 1):
@@ -616,10 +662,10 @@ class SparseTSDFVolume:
                     sx, sy, sz = (slice(0, 1) if d else slice(0, b) for d in (dx, dy, dz))
                     t = self.tsdf[src].reshape(shape)[:, sx, sy, sz]
                     w = self.weight[src].reshape(shape)[:, sx, sy, sz]
-                    c = self.color[src].reshape(*shape, 3)[:, sx, sy, sz]
+                    c = self.color[:, src].reshape(3, *shape)[:, :, sx, sy, sz]
                     tsdf[rows, tx, ty, tz] = t
                     weight[rows, tx, ty, tz] = w
-                    color[rows, tx, ty, tz] = c
+                    color[:, rows, tx, ty, tz] = c
         return tsdf, weight, color
 
 
