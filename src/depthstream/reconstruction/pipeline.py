@@ -14,11 +14,14 @@ Steps of :func:`reconstruct_sequence`:
    Either way **the first kept camera is the world frame**, as in Endo-Depth-and-Motion,
    whose fusion starts at the first keyframe's pose; both routes give the same files for
    the same motion, and ``render_preview``'s default view looks along that camera's axis;
-3. the volume is the box of the back-projected depths
+3. the voxel lattice starts at the box of the back-projected depths
    (:func:`~depthstream.reconstruction.tsdf.bounds_from_frames`) grown by the truncation
    distance plus one voxel; by default its longest side holds ``resolution = 192`` voxels;
-4. every kept frame is fused (:class:`~depthstream.reconstruction.tsdf.TSDFVolume`, on CUDA
-   when available) and the coloured mesh is extracted with marching cubes.
+4. every kept frame is fused, on CUDA when available, by default into a
+   :class:`~depthstream.reconstruction.tsdf.SparseTSDFVolume` (voxel blocks allocated only
+   near the observed surfaces; ``volume="dense"`` fills the whole box with a
+   :class:`~depthstream.reconstruction.tsdf.TSDFVolume` instead, same voxels, same rule),
+   and the coloured mesh is extracted with marching cubes.
 
 Scale: a self-supervised monocular depth network and its pose network share one unknown
 scale. ``depth_scale`` (e.g. the median-scaling ratio of the paper's Eq. 14) multiplies
@@ -45,12 +48,18 @@ from depthstream.evaluation.trajectory import accumulate_poses, write_tum
 from depthstream.geometry.pose import invert_transform
 from depthstream.reconstruction.mesh import render_preview, write_mesh_ply
 from depthstream.reconstruction.pointcloud import depth_to_points, write_ply_points
-from depthstream.reconstruction.tsdf import TSDFVolume, bounds_from_frames
+from depthstream.reconstruction.tsdf import SparseTSDFVolume, TSDFVolume, bounds_from_frames
 
 #: Default number of voxels along the longest side of the volume.
 DEFAULT_RESOLUTION = 192
-#: Largest volume :func:`reconstruct_sequence` allocates (≈ 2.7 GB of float32 grids).
+#: Largest volume :func:`reconstruct_sequence` allocates (≈ 2.7 GB of float32 grids): the
+#: dense box, or the blocks a sparse volume allocates.
 MAX_VOXELS = 1 << 27
+#: Most voxels along the scene box's longest side for a sparse volume (far beyond any
+#: camera's pixel footprint, and block coordinates stay far inside their key range).
+MAX_SPARSE_SIDE = 1 << 14
+#: Volumes :func:`reconstruct_sequence` can fuse into.
+VOLUMES = ("sparse", "dense")
 #: Default cap on the number of points written to ``points.ply``.
 DEFAULT_MAX_POINTS = 1_000_000
 
@@ -77,6 +86,8 @@ class ReconstructionOutputs:
         poses: ``(F, 4, 4)`` float64 ``T_world_cam`` used (world = first fused camera).
         timestamps: ``(F,)`` TUM timestamps (frame index, divided by ``fps`` when given).
         bounds: ``((3,), (3,))`` lower and upper corners of the volume box.
+        allocated_voxels: voxels the volume held (the box for ``"dense"``, the allocated
+            blocks for ``"sparse"``).
     """
 
     mesh: Path
@@ -92,6 +103,7 @@ class ReconstructionOutputs:
     poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
     timestamps: np.ndarray = field(default_factory=lambda: np.zeros(0))
     bounds: tuple[np.ndarray, np.ndarray] | None = None
+    allocated_voxels: int = 0
 
 
 def default_voxel_size(lower, upper, resolution: int = DEFAULT_RESOLUTION) -> float:
@@ -187,6 +199,7 @@ def reconstruct_sequence(
     trunc_voxels: float = 4.0,
     max_points: int = DEFAULT_MAX_POINTS,
     preview_size: tuple[int, int] = (640, 480),
+    volume: str = "sparse",
 ) -> ReconstructionOutputs:
     """Fuse a monocular sequence into a mesh and write mesh, point cloud, trajectory, preview.
 
@@ -220,6 +233,9 @@ def reconstruct_sequence(
             few voxels; 4 is :class:`TSDFVolume`'s default).
         max_points: cap on ``points.ply``; the pixel stride is the smallest that fits it.
         preview_size: ``(width, height)`` of ``preview.png``.
+        volume: ``"sparse"`` (voxel blocks near the surfaces; memory grows with the
+            surface) or ``"dense"`` (every voxel of the box); the same fusion rule on the
+            same voxel lattice.
 
     Returns:
         :class:`ReconstructionOutputs`.
@@ -248,6 +264,8 @@ def reconstruct_sequence(
         raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}.")
     if fps is not None and not fps > 0:
         raise ValueError(f"fps must be positive, got {fps!r}.")
+    if volume not in VOLUMES:
+        raise ValueError(f"volume must be one of {', '.join(VOLUMES)}, got {volume!r}.")
     K = _to_numpy(K).astype(np.float64)
     if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(
@@ -343,24 +361,13 @@ def reconstruct_sequence(
     )
     trunc = trunc_voxels * voxel
     lower, upper = lower - (trunc + voxel), upper + (trunc + voxel)
-    n_voxels = math.prod(math.ceil(float(e) / voxel) + 1 for e in (upper - lower))
-    if n_voxels > MAX_VOXELS:
-        raise ValueError(
-            f"voxel_size = {voxel:g} gives a volume of {n_voxels} voxels (more than {MAX_VOXELS}) "
-            f"for a scene of extent {(upper - lower).tolist()}; use a larger voxel_size or max_depth."
-        )
-    dev = _resolve_device(device)
-    volume = TSDFVolume.from_bounds(lower, upper, voxel, trunc=trunc, device=dev)
 
     # -- 4. fusion and files -------------------------------------------------------------
-    steps = range(len(kept_rgb))
-    if progress:
-        from tqdm.auto import tqdm
-
-        steps = tqdm(steps, desc="TSDF fusion", unit="frame", leave=False)
-    for k in steps:
-        volume.integrate(depth_t[k], K_t, T_world_cam[k], color=torch.from_numpy(kept_rgb[k]))
-    verts, faces, colors = volume.extract_mesh()
+    dev = _resolve_device(device)
+    fused = _fuse(
+        volume, lower, upper, voxel, trunc, dev, depth_t, K_t, T_world_cam, kept_rgb, progress
+    )
+    verts, faces, colors = fused.extract_mesh()
 
     out.mkdir(parents=True, exist_ok=True)
     mesh_path = write_mesh_ply(out / MESH_FILE, verts, faces, colors)
@@ -392,7 +399,60 @@ def reconstruct_sequence(
         poses=T_world_cam.numpy(),
         timestamps=stamps,
         bounds=(lower.numpy(), upper.numpy()),
+        allocated_voxels=int(fused.num_voxels),
     )
+
+
+def _fuse(
+    kind: str,
+    lower: Tensor,
+    upper: Tensor,
+    voxel: float,
+    trunc: float,
+    device: torch.device,
+    depths: Sequence[Tensor],
+    K: Tensor,
+    poses: Tensor,
+    rgbs: Sequence[np.ndarray],
+    progress: bool,
+) -> TSDFVolume | SparseTSDFVolume:
+    """Fuse the kept frames into a ``kind`` volume whose voxel lattice starts at ``lower``.
+
+    Raises:
+        ValueError: the volume would be too large (the dense box above
+            :data:`MAX_VOXELS`, the sparse box's longest side above
+            :data:`MAX_SPARSE_SIDE` or its allocated blocks above :data:`MAX_VOXELS`).
+    """
+    sides = [math.ceil(float(e) / voxel) + 1 for e in (upper - lower)]
+    n_voxels = math.prod(sides)
+    too_big = n_voxels > MAX_VOXELS if kind == "dense" else max(sides) > MAX_SPARSE_SIDE
+    if too_big:
+        limit = (
+            f"more than {MAX_VOXELS}"
+            if kind == "dense"
+            else (f"{max(sides)} along its longest side, more than {MAX_SPARSE_SIDE}")
+        )
+        raise ValueError(
+            f"voxel_size = {voxel:g} gives a volume of {n_voxels} voxels ({limit}) "
+            f"for a scene of extent {(upper - lower).tolist()}; use a larger voxel_size or max_depth."
+        )
+    if kind == "dense":
+        volume = TSDFVolume.from_bounds(lower, upper, voxel, trunc=trunc, device=device)
+    else:
+        volume = SparseTSDFVolume(voxel, trunc=trunc, origin=lower.float(), device=device)
+    steps = range(len(depths))
+    if progress:
+        from tqdm.auto import tqdm
+
+        steps = tqdm(steps, desc="TSDF fusion", unit="frame", leave=False)
+    for k in steps:
+        volume.integrate(depths[k], K, poses[k], color=torch.from_numpy(rgbs[k]))
+        if volume.num_voxels > MAX_VOXELS:
+            raise ValueError(
+                f"voxel_size = {voxel:g} gives a volume of more than {MAX_VOXELS} allocated "
+                f"voxels after {k + 1} frames; use a larger voxel_size or max_depth."
+            )
+    return volume
 
 
 def reconstruct_from_layout(

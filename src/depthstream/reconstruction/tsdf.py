@@ -250,6 +250,11 @@ class TSDFVolume:
         dims = [max(2, math.ceil(float(e) / voxel_size) + 1) for e in (hi - lo)]
         return cls(lo.float(), voxel_size, dims, trunc=trunc, device=device, **kwargs)
 
+    @property
+    def num_voxels(self) -> int:
+        """Number of voxels in the box."""
+        return math.prod(self.dims)
+
     def voxel_centers(self, flat_index: Tensor) -> Tensor:
         """World coordinates ``(N, 3)`` of the voxels with the given row-major flat indices ``(N,)``."""
         _, ny, nz = self.dims
@@ -343,9 +348,10 @@ def block_keys(coords: Tensor) -> Tensor:
 def key_coords(keys: Tensor) -> Tensor:
     """Inverse of :func:`block_keys`: ``(...)`` int64 keys → ``(..., 3)`` block coordinates."""
     mask = (1 << _KEY_BITS) - 1
-    return torch.stack(
-        [keys >> (2 * _KEY_BITS), (keys >> _KEY_BITS) & mask, keys & mask], dim=-1
-    ) - _KEY_HALF
+    return (
+        torch.stack([keys >> (2 * _KEY_BITS), (keys >> _KEY_BITS) & mask, keys & mask], dim=-1)
+        - _KEY_HALF
+    )
 
 
 class SparseTSDFVolume:
@@ -394,7 +400,9 @@ class SparseTSDFVolume:
         if not voxel_size > 0:
             raise ValueError(f"SparseTSDFVolume: voxel_size must be > 0, got {voxel_size}")
         if int(block_size) != block_size or block_size < 2:
-            raise ValueError(f"SparseTSDFVolume: block_size must be an integer >= 2, got {block_size}")
+            raise ValueError(
+                f"SparseTSDFVolume: block_size must be an integer >= 2, got {block_size}"
+            )
         if int(alloc_stride) != alloc_stride or alloc_stride < 1:
             raise ValueError(f"SparseTSDFVolume: alloc_stride must be >= 1, got {alloc_stride}")
         self.device = torch.device(device) if device is not None else torch.device("cpu")
@@ -520,7 +528,9 @@ class SparseTSDFVolume:
         s = slot.clamp(min=0)
         tsdf = torch.where(have, self.tsdf[s, flat] if self.num_blocks else 1.0, 1.0)
         weight = torch.where(have, self.weight[s, flat] if self.num_blocks else 0.0, 0.0)
-        color = torch.where(have[:, None], self.color[:, s, flat].T if self.num_blocks else 0.0, 0.0)
+        color = torch.where(
+            have[:, None], self.color[:, s, flat].T if self.num_blocks else 0.0, 0.0
+        )
         return tsdf, weight, color
 
     def _find(self, coords: Tensor) -> Tensor:
@@ -584,7 +594,9 @@ class SparseTSDFVolume:
         with_color = frame.color is not None
         for start in range(0, slots.numel(), self.chunk):
             sl = slots[start : start + self.chunk]
-            corner = self.origin + self.block_coords[sl].double() * (self.block_size * self.voxel_size)
+            corner = self.origin + self.block_coords[sl].double() * (
+                self.block_size * self.voxel_size
+            )
             hom = torch.addmm(c[:, None], A, corner.T).float()[:, :, None] + local[:, None]
             obs, ok, pixel = projective_tsdf(hom, frame, self.trunc)
             t, w, col = running_average(
