@@ -249,6 +249,25 @@ def test_single_frame_max_depth_and_default_voxel(room, tmp_path):
     np.testing.assert_allclose(read_tum(result.trajectory)[1].numpy(), np.eye(4)[None], atol=1e-9)
 
 
+def test_dense_volume_option_gives_the_sparse_default_mesh(room, gt_run, tmp_path):
+    """volume="dense" fuses the same frames on the same lattice into the whole box: the
+    default sparse volume's mesh is within 0.1 voxel of it, holding fewer voxels."""
+    from depthstream.reconstruction.mesh import vertex_chamfer
+
+    frames, depths, poses = room
+    sparse_result, sparse_mesh = gt_run
+    dense_result = reconstruct_sequence(
+        frames, K, tmp_path, depths=list(depths), poses=poses, volume="dense", **RUN
+    )
+    dense_mesh = trimesh.load(dense_result.mesh, process=False)
+    chamfer, _ = vertex_chamfer(sparse_mesh.vertices, dense_mesh.vertices)
+    assert chamfer < 0.1 * VOXEL
+    np.testing.assert_allclose(dense_result.bounds[0], sparse_result.bounds[0])
+    box = np.prod(np.ceil((dense_result.bounds[1] - dense_result.bounds[0]) / VOXEL) + 1)
+    assert dense_result.allocated_voxels == box
+    assert 0 < sparse_result.allocated_voxels < dense_result.allocated_voxels
+
+
 def test_default_voxel_size():
     assert default_voxel_size([0.0, -1.0, 2.0], [2.0, 2.0, 3.0]) == pytest.approx(3.0 / 192)
     assert default_voxel_size(np.zeros(3), np.ones(3), resolution=10) == pytest.approx(0.1)
@@ -356,6 +375,7 @@ def test_layout_without_ground_truth_names_root_and_sequence(room, tmp_path):
         ),
         (dict(depths="all", poses="all", voxel_size=0.01), r"voxel_size = 0.01 gives a volume of"),
         (dict(depths="all", poses="all", stride=0), r"stride must be a positive integer"),
+        (dict(depths="all", poses="all", volume="octree"), r"volume must be one of sparse, dense"),
     ],
 )
 def test_bad_input_raises_one_clear_error(room, tmp_path, kwargs, message):

@@ -8,6 +8,7 @@ import torch
 
 from depthstream.geometry.pose import make_transform
 from depthstream.reconstruction import (
+    SparseTSDFVolume,
     TSDFVolume,
     bounds_from_frames,
     depth_to_points,
@@ -15,6 +16,7 @@ from depthstream.reconstruction import (
     write_mesh_ply,
     write_ply_points,
 )
+from depthstream.reconstruction.mesh import vertex_chamfer
 
 H, W = 48, 64
 K = torch.tensor([[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]], dtype=torch.float64)
@@ -254,3 +256,169 @@ def test_cuda_fusion_matches_cpu(sphere_views):
     same = gpu.weight.cpu() == cpu.weight
     assert same.float().mean() > 0.999
     assert torch.allclose(gpu.tsdf.cpu()[same], cpu.tsdf[same], atol=1e-3)
+
+
+# -- the sparse (voxel-block) volume ------------------------------------------------------
+
+
+def _fuse_sparse_and_dense(depths, poses, colors=None, **kwargs):
+    """The same frames fused into a dense box and a sparse volume on the same lattice."""
+    dense = _fuse(depths, poses, colors)
+    sparse = SparseTSDFVolume(VOXEL, origin=dense.origin, **kwargs)
+    for i, (d, T) in enumerate(zip(depths, poses, strict=True)):
+        sparse.integrate(d, K, T, color=None if colors is None else colors[i])
+    return dense, sparse
+
+
+def _lattice(vol: TSDFVolume) -> torch.Tensor:
+    """``(N, 3)`` integer indices of every voxel of a dense box."""
+    axes = [torch.arange(n) for n in vol.dims]
+    return torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+def test_sparse_mesh_equals_dense_mesh(sphere_views):
+    """Same lattice, same rule: the voxels both volumes hold agree, and the meshes are
+    within 0.1 voxel (chamfer) while the sparse volume holds a fraction of the box."""
+    depths, poses = sphere_views
+    colors = [torch.full((H, W, 3), 30 * i, dtype=torch.uint8) for i in range(len(depths))]
+    dense, sparse = _fuse_sparse_and_dense(depths, poses, colors)
+    tsdf, weight, color = sparse.lookup(_lattice(dense))
+    dw, dt = dense.weight.reshape(-1), dense.tsdf.reshape(-1)
+    assert not bool(((weight > 0) & (dw == 0)).any())  # nothing the box did not see
+    held = weight > 0
+    # a frame fuses only the blocks near its own points: a voxel of another frame's block
+    # that it sees as free space is not updated (rare on this scene)
+    same = held & (weight == dw)
+    assert same.sum() > 0.99 * held.sum()
+    assert torch.allclose(tsdf[same], dt[same], atol=1e-5)
+    assert torch.allclose(color[same], dense.color.reshape(-1, 3)[same], atol=1e-3)
+    # the surface band is held: every dense voxel with |tsdf| < 0.5 is in the sparse volume
+    band = (dw > 0) & (dt.abs() < 0.5)
+    assert bool(held[band].all())
+    verts_d, faces_d, _ = dense.extract_mesh()
+    verts_s, faces_s, col_s = sparse.extract_mesh()
+    chamfer, _ = vertex_chamfer(verts_s, verts_d)
+    assert chamfer < 0.1 * VOXEL
+    assert abs(len(faces_s) - len(faces_d)) < 0.01 * len(faces_d)
+    assert faces_s.max() < len(verts_s) and col_s.shape == verts_s.shape
+    # seams are welded: no two vertices closer than 1e-3 voxel
+    q = np.rint(verts_s / (1e-3 * VOXEL)).astype(np.int64)
+    assert len(np.unique(q, axis=0)) == len(verts_s)
+    assert sparse.num_voxels < 0.9 * dense.num_voxels
+
+
+def test_sparse_allocates_exactly_the_truncation_band(sphere_views):
+    """The blocks are exactly those holding a voxel within trunc (per axis) of a
+    back-projected point: brute force over every voxel of the region."""
+    depths, poses = sphere_views
+    origin = torch.tensor([0.013, -0.021, 0.007])  # no point on a box face (checked below)
+    vol = SparseTSDFVolume(VOXEL, origin=origin)
+    for d, T in zip(depths[:2], poses[:2], strict=True):
+        vol.integrate(d, K, T)
+    pts = torch.cat([depth_to_points(d, K, T)[0] for d, T in zip(depths[:2], poses[:2], strict=True)])
+    q = (pts - origin.double()) / VOXEL  # lattice units
+    r = vol.trunc / VOXEL
+    for shift in (-r, r):  # the scene is unambiguous in float32: no point near a face
+        frac = (q + shift) - torch.round(q + shift)
+        assert float(frac.abs().min()) > 1e-4
+    lo = torch.floor(q.min(0).values - r).long() - 1
+    hi = torch.ceil(q.max(0).values + r).long() + 1
+    axes = [torch.arange(int(a), int(b) + 1) for a, b in zip(lo, hi, strict=True)]
+    ijk = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    near = torch.zeros(ijk.shape[0], dtype=torch.bool)
+    for s in range(0, ijk.shape[0], 8192):  # Chebyshev distance of each voxel to the points
+        dist = torch.cdist(ijk[s : s + 8192].double(), q, p=float("inf")).min(1).values
+        near[s : s + 8192] = dist <= r
+    expected = torch.unique(torch.div(ijk[near], vol.block_size, rounding_mode="floor"), dim=0)
+    got = torch.unique(vol.block_coords, dim=0)
+    assert got.shape[0] == vol.num_blocks  # no block allocated twice
+    assert torch.equal(got, expected)
+
+
+def test_sparse_memory_follows_the_surface_not_the_box(sphere_views):
+    """Two spheres 20 or 40 blocks apart: the box doubles, the blocks stay the same ones."""
+    depths, poses = sphere_views
+
+    def two_spheres(blocks_apart: int) -> SparseTSDFVolume:
+        vol = SparseTSDFVolume(VOXEL)
+        shift = torch.eye(4, dtype=torch.float64)
+        shift[0, 3] = blocks_apart * vol.block_size * VOXEL
+        for d, T in zip(depths[:3], poses[:3], strict=True):
+            vol.integrate(d, K, T)
+            vol.integrate(d, K, shift @ T)  # the same view of a sphere moved along x
+        return vol
+
+    near, far = two_spheres(20), two_spheres(40)
+    assert near.num_blocks == far.num_blocks and near.nbytes == far.nbytes
+    moved = far.block_coords.clone()
+    moved[moved[:, 0] > 30, 0] -= 20  # the far sphere's blocks, moved back by 20 blocks
+    key = lambda c: set(map(tuple, c.tolist()))  # noqa: E731
+    assert key(moved) == key(near.block_coords)
+    box = lambda v: float(v.block_coords[:, 0].max() - v.block_coords[:, 0].min())  # noqa: E731
+    assert box(far) > 1.6 * box(near)
+
+
+def test_open3d_scalable_volume_agrees(sphere_views):
+    """Open3D 0.19's ScalableTSDFVolume on the same voxels and truncation (reference:
+    isl-org/Open3D cpp/open3d/pipelines/integration/ScalableTSDFVolume.cpp, Integrate,
+    and UniformTSDFVolume.cpp, IntegrateWithDepthToCameraDistanceMultiplier: voxel
+    centres at (i + ½)·voxel, nearest pixel, sdf along the ray, running average)."""
+    o3d = pytest.importorskip("open3d", reason="Open3D is optional (pip install 'depthstream[bench]')")
+    depths, poses = sphere_views
+    ours = SparseTSDFVolume(VOXEL, origin=(VOXEL / 2,) * 3)  # Open3D's voxel centres
+    theirs = o3d.pipelines.integration.ScalableTSDFVolume(
+        voxel_length=VOXEL,
+        sdf_trunc=4 * VOXEL,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
+    )
+    intr = o3d.camera.PinholeCameraIntrinsic(
+        W, H, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    )
+    for d, T in zip(depths, poses, strict=True):
+        ours.integrate(d, K, T)
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.zeros((H, W, 3), np.uint8)),
+            o3d.geometry.Image(np.ascontiguousarray(d.numpy().astype(np.float32))),
+            depth_scale=1.0,
+            depth_trunc=1e6,
+            convert_rgb_to_intensity=False,
+        )
+        theirs.integrate(rgbd, intr, np.linalg.inv(T.numpy()))
+    verts, _, _ = ours.extract_mesh()
+    ref = np.asarray(theirs.extract_triangle_mesh().vertices)
+    chamfer, _ = vertex_chamfer(verts, ref)
+    assert chamfer < 0.05 * VOXEL
+    assert abs(len(verts) - len(ref)) < 0.01 * len(ref)
+
+
+def test_sparse_volume_bad_input():
+    with pytest.raises(ValueError, match="no surface"):
+        SparseTSDFVolume(0.1).extract_mesh()
+    with pytest.raises(ValueError, match="voxel_size must be > 0"):
+        SparseTSDFVolume(0.0)
+    with pytest.raises(ValueError, match="block_size must be an integer >= 2"):
+        SparseTSDFVolume(0.1, block_size=1)
+    vol = SparseTSDFVolume(0.1)
+    with pytest.raises(ValueError, match=r"depth must be \(H, W\)"):
+        vol.integrate(torch.ones(2, 3, 4), K, torch.eye(4))
+    vol.integrate(torch.zeros(H, W), K, torch.eye(4))  # no valid depth: nothing allocated
+    assert vol.num_blocks == 0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_sparse_fusion_matches_cpu(sphere_views):
+    depths, poses = sphere_views
+    cpu, gpu = SparseTSDFVolume(VOXEL), SparseTSDFVolume(VOXEL, device="cuda")
+    for d, T in zip(depths, poses, strict=True):
+        cpu.integrate(d, K, T)
+        gpu.integrate(d.cuda(), K.cuda(), T.cuda())
+    assert gpu.tsdf.is_cuda and gpu.num_blocks == cpu.num_blocks
+    ijk = cpu.block_coords.repeat_interleave(cpu.block_size**3, 0) * cpu.block_size
+    ijk = ijk + cpu._local.repeat(cpu.num_blocks, 1)
+    t_c, w_c, _ = cpu.lookup(ijk)
+    t_g, w_g, _ = gpu.lookup(ijk.cuda())
+    same = w_g.cpu() == w_c
+    assert same.float().mean() > 0.999
+    assert torch.allclose(t_g.cpu()[same], t_c[same], atol=1e-3)
+    chamfer, _ = vertex_chamfer(gpu.extract_mesh()[0], cpu.extract_mesh()[0])
+    assert chamfer < 0.01 * VOXEL

@@ -355,3 +355,28 @@ def weld_vertices(
     f = rank[inverse.reshape(-1)][faces]
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
     return verts[kept], f, kept
+
+
+def vertex_chamfer(verts_a, verts_b) -> tuple[float, float]:
+    """Symmetric chamfer distance between two vertex sets.
+
+    Each vertex's distance to the nearest vertex of the other set (scipy's k-d tree);
+    the chamfer is the mean of the two directions' mean distances.
+
+    Args:
+        verts_a: ``(A, 3)`` vertices.
+        verts_b: ``(B, 3)`` vertices.
+
+    Returns:
+        ``(chamfer, hausdorff)``: the symmetric mean and the largest nearest-vertex
+        distance in either direction (in the vertices' unit).
+    """
+    from scipy.spatial import cKDTree
+
+    a = _to_numpy(verts_a).astype(np.float64).reshape(-1, 3)
+    b = _to_numpy(verts_b).astype(np.float64).reshape(-1, 3)
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        raise ValueError("vertex_chamfer: both vertex sets must be non-empty")
+    d_ab = cKDTree(b).query(a)[0]
+    d_ba = cKDTree(a).query(b)[0]
+    return 0.5 * (float(d_ab.mean()) + float(d_ba.mean())), float(max(d_ab.max(), d_ba.max()))
