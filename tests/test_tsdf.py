@@ -315,7 +315,9 @@ def test_sparse_allocates_exactly_the_truncation_band(sphere_views):
     vol = SparseTSDFVolume(VOXEL, origin=origin)
     for d, T in zip(depths[:2], poses[:2], strict=True):
         vol.integrate(d, K, T)
-    pts = torch.cat([depth_to_points(d, K, T)[0] for d, T in zip(depths[:2], poses[:2], strict=True)])
+    pts = torch.cat(
+        [depth_to_points(d, K, T)[0] for d, T in zip(depths[:2], poses[:2], strict=True)]
+    )
     q = (pts - origin.double()) / VOXEL  # lattice units
     r = vol.trunc / VOXEL
     for shift in (-r, r):  # the scene is unambiguous in float32: no point near a face
@@ -363,7 +365,9 @@ def test_open3d_scalable_volume_agrees(sphere_views):
     isl-org/Open3D cpp/open3d/pipelines/integration/ScalableTSDFVolume.cpp, Integrate,
     and UniformTSDFVolume.cpp, IntegrateWithDepthToCameraDistanceMultiplier: voxel
     centres at (i + ½)·voxel, nearest pixel, sdf along the ray, running average)."""
-    o3d = pytest.importorskip("open3d", reason="Open3D is optional (pip install 'depthstream[bench]')")
+    o3d = pytest.importorskip(
+        "open3d", reason="Open3D is optional (pip install 'depthstream[bench]')"
+    )
     depths, poses = sphere_views
     ours = SparseTSDFVolume(VOXEL, origin=(VOXEL / 2,) * 3)  # Open3D's voxel centres
     theirs = o3d.pipelines.integration.ScalableTSDFVolume(
