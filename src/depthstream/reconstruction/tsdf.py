@@ -9,16 +9,22 @@ The paper fuses its predicted depths and poses with the TSDF of Endo-Depth-and-M
 * ``sdf = D - z`` (z-distance along the optical axis), kept where ``D`` is valid, the voxel
   is in front of the camera and ``sdf >= -trunc``; the observation is
   ``min(1, sdf / trunc)``;
-* ``tsdf ← (W·tsdf + w·obs) / (W + w)``, ``W ← W + w`` (colour is averaged alike).
+* ``tsdf ← (W·tsdf + w·obs) / (W + w)``, ``W ← W + w`` (colour is averaged alike;
+  computed as ``tsdf + (obs - tsdf)·w / (W + w)``).
 
 The surface is the zero level set, extracted with scikit-image's marching cubes. Only
 cubes whose eight corners were all observed are meshed: a voxel behind the surface
 (``sdf < -trunc``) is never observed, and letting marching cubes see it (e.g. as +1) would
 create a phantom surface one truncation distance behind the real one.
 
-The fusion is vectorised in PyTorch and runs on whatever device the volume lives on
-(CUDA included); voxels are processed in chunks to bound memory. No library does this
-projective fusion in torch (Open3D is not a dependency), hence the hand-written update.
+Two volumes share that rule (:func:`projective_tsdf`, :func:`running_average`) on the same
+voxel lattice: :class:`TSDFVolume` holds every voxel of a box and visits all of them per
+frame; :class:`SparseTSDFVolume` holds voxel blocks allocated only near the observed
+surfaces (voxel hashing with a sorted block index), visits only the blocks near each
+frame's points, and meshes block by block, so its memory and time grow with the surface,
+not with the box. Both are vectorised in PyTorch and run on whatever device the volume
+lives on (CUDA included), in chunks to bound memory. No library does this projective
+fusion in torch (Open3D is not a dependency), hence the hand-written update.
 """
 
 from __future__ import annotations
@@ -437,7 +443,8 @@ class SparseTSDFVolume:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the blocks (tsdf, weight, colour and the block index)."""
+        """Bytes held by the blocks (tsdf, weight, colour, with the spare capacity of the
+        last doubling, and the block index)."""
         tensors = (self.tsdf, self.weight, self.color, self.block_coords, self._keys, self._slots)
         return sum(t.numel() * t.element_size() for t in tensors)
 
@@ -484,22 +491,18 @@ class SparseTSDFVolume:
         return key_coords(torch.unique(block_keys(cand.reshape(-1, 3))))
 
     def allocate(self, coords: Tensor) -> Tensor:
-        """Slots (rows of :attr:`tsdf` ...) of the blocks ``coords`` ``(M, 3)``, allocating the
-        missing ones (tsdf 1, weight 0, colour 0); the slots come in the order of ``coords``."""
-        keys = block_keys(coords)
-        n = self._keys.numel()
-        pos = torch.searchsorted(self._keys, keys).clamp(max=max(n - 1, 0))
-        found = (self._keys[pos] == keys) if n else torch.zeros_like(keys, dtype=torch.bool)
-        slots = torch.where(found, self._slots[pos] if n else pos, -1)
-        missing = ~found
+        """Slots (rows of :attr:`tsdf`, :attr:`weight`, columns of :attr:`color`) of the
+        blocks ``coords`` ``(M, 3)`` (unique), allocating the missing ones (tsdf 1, weight
+        0, colour 0); the slots come in the order of ``coords``."""
+        slots = self._find(coords)
+        missing = slots < 0
         n_new = int(missing.sum())
         if n_new:
             new_slots = torch.arange(self.num_blocks, self.num_blocks + n_new, device=self.device)
             slots[missing] = new_slots
             self._grow(n_new)
             self.block_coords = torch.cat([self.block_coords, coords[missing]])
-            all_keys = torch.cat([self._keys, keys[missing]])
-            self._keys, order = torch.sort(all_keys)
+            self._keys, order = torch.sort(torch.cat([self._keys, block_keys(coords[missing])]))
             self._slots = torch.cat([self._slots, new_slots])[order]
         return slots
 
