@@ -391,6 +391,15 @@ class SparseTSDFVolume:
         device: where the blocks (and the fusion) live.
         alloc_stride: pixel subsampling of the allocation's back-projection.
         chunk: blocks fused at once (bounds the working memory).
+
+    Attributes:
+        block_coords: ``(N, 3)`` int64 coordinates of the allocated blocks, by slot.
+        tsdf, weight: ``(capacity, block_size³)`` float32, row ``slot`` = that block's
+            voxels in row-major ``(i, j, k)`` order (rows past ``N`` are spare capacity).
+        color: ``(3, capacity, block_size³)`` float32 RGB planes in ``[0, 255]``.
+
+    The allocation decides on the frame's back-projected points in float32 lattice units
+    (a point within ~1e-5 voxel of a box face may fall on either side).
     """
 
     def __init__(
