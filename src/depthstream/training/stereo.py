@@ -22,6 +22,16 @@ Choices where the paper is silent, taken from Godard et al.'s code (monodepth):
   image's focal length ``fx`` in pixels of width ``W`` and baseline ``B``), here with each
   sample's own ``K[0, 0]`` and ``baseline`` from the batch.
 
+One departure from monodepth, :data:`STEREO_PADDING`: the warps of the loss clamp samples
+that fall outside the source image to its edge (``grid_sample`` ``padding_mode="border"``)
+instead of reading 0 (monodepth's default, still ``stereo_loss``'s). With zero padding every
+pixel whose sample crosses the image side meets a black edge whose gradient pushes its
+disparity down; from the decoder's initial ``0.15 W`` disparity this drives the sigmoid into
+saturation within a few dozen steps on the renderer's streets (disparity ~0 everywhere,
+smoothness and left-right terms exactly 0, no gradient left), the collapse of issue 17.
+A clamped sample has no gradient, so the border mode does not push; with it the same
+overfitting run reaches the true disparity (``tests/test_learning.py``).
+
 The training schedule of section 4 (Adam β = (0.9, 0.999), ε = 1e-8; lr 1e-4 per 8 images,
 i.e. 2e-4 at batch 16; constant for 30 epochs, then halved every 10; 50 epochs; 512×256
 input) lives in the configs (``configs/stereo/``), not here.
@@ -49,6 +59,8 @@ from depthstream.losses.stereo import disparity_to_depth, sigmoid_to_disparity, 
 
 #: ``DepthPredictor`` output type of a stereo-trained network (left disparity, width fraction).
 STEREO_OUTPUT = "stereo_disparity"
+#: ``grid_sample`` padding of the objective's warps (module docstring; monodepth: ``"zeros"``)
+STEREO_PADDING = "border"
 
 
 def _check_config(cfg: ExperimentConfig) -> None:
@@ -106,14 +118,20 @@ class StereoObjective(nn.Module):
     ``image`` the left image; ``gt`` ``batch["depth"]`` or ``None``; ``disp`` the per-scale
     ``(B, 2, h, w)`` disparities (fractions of the width, left then right).
 
+    ``padding_mode``: the warps' padding, :data:`STEREO_PADDING` (``"border"``) by default;
+    ``"zeros"`` is monodepth's, which collapses on the renderer's data (module docstring).
+
     Raises:
         ConfigError: at construction, for a config the objective cannot train (no stereo
             data, clips, a decoder without two output channels, bad weights).
     """
 
-    def __init__(self, cfg: ExperimentConfig):
+    def __init__(self, cfg: ExperimentConfig, padding_mode: str = STEREO_PADDING):
         super().__init__()
         _check_config(cfg)
+        if padding_mode not in ("zeros", "border"):
+            raise ValueError(f"padding_mode must be 'zeros' or 'border', got {padding_mode!r}.")
+        self.padding_mode = padding_mode
         o = cfg.objective
         self.alpha = float(o.ssim_weight)
         self.appearance_weight = float(o.appearance_weight)
@@ -148,6 +166,7 @@ class StereoObjective(nn.Module):
             appearance_weight=self.appearance_weight,
             smoothness_weight=self.smoothness_weight,
             lr_weight=self.lr_weight,
+            padding_mode=self.padding_mode,
         )
         width = left.shape[-1]
         fx = batch[keys.INTRINSICS][:, 0, 0].float()
