@@ -13,6 +13,12 @@ sequences the paper's ways (:mod:`depthstream.evaluation.endoscopy`):
   error (rad), mean and std over the snippets of all test sequences; TUM trajectories are
   written under ``<out>/eval/<row>/``.
 
+Trivial baselines (:mod:`depthstream.evaluation.baselines`) head every table: the constant
+depth (the training frames' median GT depth; with per-frame median scaling its value does
+not matter) with the identity motion, and the same depth with the constant-velocity guess
+(the training sequences' mean relative pose). A trained row that does not beat the better
+baseline in a column is marked ``(≤ baseline)``.
+
 Data: ``synthesize("endoscopy", ...)`` renders ``--sequences`` sequences of ``--frames`` frames
 at ``--height`` x ``--width`` into ``<out>/data`` (reused when the same sizes were rendered
 there); this script writes its own splits to ``<out>/data/table_splits``: the last
@@ -46,7 +52,17 @@ import torch
 from depthstream.config import ExperimentConfig, load_config, to_dict
 from depthstream.data.formats.base import SplitEntry
 from depthstream.data.formats.scared import ScaredLayout
+from depthstream.evaluation.baselines import (
+    beats,
+    constant_depth_fn,
+    constant_pose_fn,
+    identity_pose_fn,
+    mean_relative_motion,
+    training_median_depth,
+)
 from depthstream.evaluation.endoscopy import (
+    SCARED_MAX_DEPTH,
+    SCARED_MIN_DEPTH,
     PoseReport,
     evaluate_depth_scared,
     evaluate_ncc,
@@ -152,6 +168,32 @@ def evaluate_row(checkpoint: Path, layout: ScaredLayout, test: list[SplitEntry],
     }
 
 
+def evaluate_baselines(layout: ScaredLayout, splits: dict[str, list[SplitEntry]]) -> list[dict]:
+    """The constant-depth predictor with the identity and the constant-velocity pose guesses."""
+    depth_value = training_median_depth(layout, splits["train"], SCARED_MIN_DEPTH, SCARED_MAX_DEPTH)
+    predict = constant_depth_fn(depth_value)
+    train_sequences = list(dict.fromkeys(e.sequence for e in splits["train"]))
+    guesses = [("identity motion", identity_pose_fn()),
+               ("constant velocity", constant_pose_fn(mean_relative_motion(layout, train_sequences)))]
+    report = evaluate_depth_scared(predict, layout, splits["test"])
+    sequences = list(dict.fromkeys(e.sequence for e in splits["test"]))
+    records = []
+    for name, pose_fn in guesses:
+        poses = [evaluate_pose(pose_fn, layout, s) for s in sequences]
+        records.append({"row": f"baseline: constant depth {depth_value:.1f} mm + {name}", "baseline": True,
+                        "eval": {"depth": report.accumulator.mean(),
+                                 "ncc": evaluate_ncc(predict, pose_fn, layout, splits["test"]),
+                                 "pose": pooled(poses)},
+                        "train_seconds": 0.0})
+    return records
+
+
+def _mark(value: float, baselines: list[float], lower_is_better: bool = True) -> str:
+    """``value`` formatted, with ``(≤ baseline)`` when it does not beat the best baseline."""
+    best = min(baselines) if lower_is_better else max(baselines)
+    return f"{value:.4f}" + ("" if not baselines or beats(value, best, lower_is_better) else " (≤ baseline)")
+
+
 def _train_seconds(run_dir: Path) -> float:
     return float(sum(r.get("seconds", 0.0) for r in json.loads((run_dir / "metrics.json").read_text())))
 
@@ -164,28 +206,44 @@ def format_tables(records: list[dict], header: str) -> str:
              "| ID | Attention | Inter-layer loss | " + " | ".join(h for _, h in DEPTH_COLUMNS)
              + " | paper Abs Rel | paper δ | train s |",
              "|---|:---:|:---:|" + "---:|" * (len(DEPTH_COLUMNS) + 3)]
+    base = [r for r in records if r.get("baseline")]
+    records = [r for r in records if not r.get("baseline")]
+    higher = {"a1"}
+    for rec in base:
+        m = rec["eval"]["depth"]
+        lines.append(f"| {rec['row']} | | | " + " | ".join(f"{m[k]:.3f}" for k, _ in DEPTH_COLUMNS) + " | | | 0 |")
+        break  # both baselines share the depth predictor
     for rec in records:
         i, att, inter, p_abs, p_a1 = ids[rec["row"]]
         m = rec["eval"]["depth"]
+        cells = [_mark(m[k], [b["eval"]["depth"][k] for b in base], k not in higher) for k, _ in DEPTH_COLUMNS]
         lines.append(f"| {i}{' (full)' if rec.get('full') else ''} | {tick[att]} | {tick[inter]} | "
-                     + " | ".join(f"{m[k]:.3f}" for k, _ in DEPTH_COLUMNS)
-                     + f" | {p_abs:.3f} | {p_a1:.3f} | {rec['train_seconds']:.0f} |")
-    sequences = list(records[0]["eval"]["ncc"]) if records else []
+                     + " | ".join(cells) + f" | {p_abs:.3f} | {p_a1:.3f} | {rec['train_seconds']:.0f} |")
+    sequences = list(records[0]["eval"]["ncc"]) if records else (list(base[0]["eval"]["ncc"]) if base else [])
     lines += ["", "**NCC** between each test frame and the previous frame warped into it (Tables 2, 6; "
               "local 9x9, 1 = identical):", "",
               "| ID | " + " | ".join(sequences) + " | mean |", "|---|" + "---:|" * (len(sequences) + 1)]
-    for rec in records:
-        ncc = rec["eval"]["ncc"]
-        values = [ncc[s] for s in sequences]
-        lines.append(f"| {ids[rec['row']][0]} | " + " | ".join(f"{v:.4f}" for v in values)
-                     + f" | {sum(values) / len(values):.4f} |")
+    def mean_ncc(rec: dict) -> float:
+        return sum(rec["eval"]["ncc"][s] for s in sequences) / len(sequences)
+
+    for rec in base + records:
+        values = [rec["eval"]["ncc"][s] for s in sequences]
+        name = rec["row"] if rec.get("baseline") else ids[rec["row"]][0]
+        mean = (f"{mean_ncc(rec):.4f}" if rec.get("baseline")
+                else _mark(mean_ncc(rec), [mean_ncc(b) for b in base], lower_is_better=False))
+        lines.append(f"| {name} | " + " | ".join(f"{v:.4f}" for v in values) + f" | {mean} |")
     lines += ["", "**Pose** on 5-frame snippets of the test sequences (Tables 4, 7; ATE after scale "
               "alignment in mm, rotation error in rad):", "",
               "| ID | Trajectory error | Std | Rotation error | Std |", "|---|---:|---:|---:|---:|"]
-    for rec in records:
+    for rec in base + records:
         p = rec["eval"]["pose"]
-        lines.append(f"| {ids[rec['row']][0]} | {p['ate_mean']:.4f} | {p['ate_std']:.4f} | "
-                     f"{p['re_mean']:.4f} | {p['re_std']:.4f} |")
+        if rec.get("baseline"):
+            lines.append(f"| {rec['row']} | {p['ate_mean']:.4f} | {p['ate_std']:.4f} | "
+                         f"{p['re_mean']:.4f} | {p['re_std']:.4f} |")
+            continue
+        ate = _mark(p["ate_mean"], [b["eval"]["pose"]["ate_mean"] for b in base])
+        re = _mark(p["re_mean"], [b["eval"]["pose"]["re_mean"] for b in base])
+        lines.append(f"| {ids[rec['row']][0]} | {ate} | {p['ate_std']:.4f} | {re} | {p['re_std']:.4f} |")
     return "\n".join(lines)
 
 
@@ -242,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = {"common": common, "spec": spec}
     results_dir = out / "results"
     results_dir.mkdir(parents=True, exist_ok=True)
-    records = []
+    records = evaluate_baselines(layout, splits)
     for stem in stems:
         cached = results_dir / f"{stem}.json"
         if cached.is_file() and not args.fresh:
@@ -281,7 +339,9 @@ def main(argv: list[str] | None = None) -> int:
         f"Budget per row: {args.epochs} epoch(s) of {steps}, batch {args.batch}, Adam 1e-4 betas (0.9, 0.99), "
         f"frames (t-1, t, t+1), no ImageNet weights{'; overrides: ' + ', '.join(args.set) if args.set else ''}. "
         f"ID 4 is configs/{FULL}.yaml"
-        f"{'' if any(r.get('full') for r in records) or 'endo_id4' not in stems else ' (NOT identical here!)'}.",
+        f"{'' if any(r.get('full') for r in records) or 'endo_id4' not in stems else ' (NOT identical here!)'}. "
+        "The baseline rows are the constant training-median depth with the identity motion and with "
+        "the constant-velocity guess; '(≤ baseline)' marks a trained value that does not beat them.",
         f"Machine: {machine}; device {device}. Total wall time {time.time() - t0:.0f} s.",
     ])
     tables = format_tables(records, header)

@@ -21,6 +21,10 @@ stride 16, 1-1-1-1; Table 2 = those models, evaluated with flip post-processing)
 once. Table 2's Cityscapes pretraining is not run here (one dataset budget on this CPU; the
 recipe with `--format cityscapes` is in docs/stereo.md).
 
+Trivial baseline: every table starts with the constant-depth predictor (the training split's
+median GT depth everywhere, no scaling: :mod:`depthstream.evaluation.baselines`), scored by the
+same evaluation; a trained row whose Abs.Rel. does not beat it is marked ``(≤ constant)``.
+
 Columns: ``mem`` is ``torch.cuda.max_memory_allocated`` on a GPU; on the CPU the growth of
 the training process's peak resident set (``resource.getrusage(RUSAGE_SELF).ru_maxrss``,
 each row in its own process) from just before the model is built to the end of training:
@@ -293,13 +297,46 @@ def row_overrides(args: argparse.Namespace, data_root: Path, run_dir: Path) -> l
     ] + list(args.set)
 
 
+def constant_baseline(data_root: Path) -> dict[str, Any]:
+    """The constant-depth baseline: the training split's median GT depth, scored like the rows."""
+    from depthstream.data.formats import open_layout
+    from depthstream.evaluation.baselines import training_median_depth
+    from depthstream.evaluation.stereo import STEREO_EVAL, evaluate_dense, evaluate_kitti_stereo2015
+
+    raw = open_layout("kitti_raw", data_root, depth_source="dense")
+    depth = training_median_depth(raw, raw.split("train"), STEREO_EVAL.min_depth, STEREO_EVAL.max_depth)
+    sequence = raw.split("train")[0].sequence
+    fx, baseline = float(raw.intrinsics(sequence)[0, 0]), float(raw.stereo(sequence).baseline)
+    width = raw.image(sequence, 0).shape[1]
+    fraction = fx * baseline / (depth * width)  # the same calibration as every synthetic drive
+
+    def disparity(image: Any) -> Any:
+        import numpy as np
+
+        return np.full(image.shape[:2], fraction * image.shape[1] / width, dtype=np.float32)
+
+    kitti = evaluate_kitti_stereo2015(disparity, data_root / "kitti_stereo2015", STEREO_EVAL, post_process=False)
+    dense = evaluate_dense(disparity, data_root, STEREO_EVAL, post_process=False)
+    return {"depth": depth, "kitti2015": kitti.accumulator.mean(), "dense": dense.accumulator.mean()}
+
+
 def fmt(value: float | None, digits: int = 4) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
-def render_tables(results: dict[str, dict], selected: list[str], memory_kind: str) -> str:
-    """Markdown of the selected tables (and the dense-GT table) from the rows' results."""
+def render_tables(
+    results: dict[str, dict], selected: list[str], memory_kind: str, baseline: dict | None = None
+) -> str:
+    """Markdown of the selected tables (and the dense-GT table) from the rows' results, each
+    headed by the constant-depth ``baseline`` (:func:`constant_baseline`) when given."""
     out = []
+
+    def abs_rel_cell(value: float | None, reference: float | None) -> str:
+        cell = fmt(value)
+        if value is not None and reference is not None and not value < reference:
+            cell += " (≤ constant)"
+        return cell
+
     mem_head = "Memory (GB, GPU)" if "cuda" in memory_kind else "Memory (GB, RSS)"
     for key in selected:
         title, labels, rows, post = TABLES[key]
@@ -313,6 +350,14 @@ def render_tables(results: dict[str, dict], selected: list[str], memory_kind: st
             "s/epoch",
         ]
         out += [f"### {title}", "", "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+        reference = None
+        if baseline is not None:
+            b = baseline["kitti2015"]
+            reference = b.get("abs_rel")
+            name = f"constant depth {baseline['depth']:.1f} m (training median)"
+            out.append("| " + " | ".join([name] + [""] * (len(labels) - 1)
+                                         + [fmt(b.get(k), 3 if k in ("rmse",) else 4) for k in METRICS]
+                                         + ["0", "", "", "", ""]) + " |")
         for stem, label in rows:
             r = results.get(stem)
             if r is None:
@@ -322,7 +367,8 @@ def render_tables(results: dict[str, dict], selected: list[str], memory_kind: st
             paper_params, paper_abs_rel = PAPER[stem]
             cells = [
                 *label,
-                *(fmt(m.get(k), 3 if k in ("rmse",) else 4) for k in METRICS),
+                abs_rel_cell(m.get("abs_rel"), reference),
+                *(fmt(m.get(k), 3 if k in ("rmse",) else 4) for k in METRICS[1:]),
                 f"{r['params'] / 1e6:.1f}",
                 f"{paper_params:.1f}",
                 f"{paper_abs_rel:.4f}",
@@ -339,6 +385,11 @@ def render_tables(results: dict[str, dict], selected: list[str], memory_kind: st
         "|" + "---|" * len(heads),
     ]
     seen = set()
+    dense_reference = None
+    if baseline is not None:
+        dense_reference = baseline["dense"].get("abs_rel")
+        out.append("| " + " | ".join(["constant depth (training median)", "no",
+                                      *(fmt(baseline["dense"].get(k)) for k in METRICS)]) + " |")
     for key in selected:
         for stem, _ in TABLES[key][2]:
             r = results.get(stem)
@@ -349,7 +400,8 @@ def render_tables(results: dict[str, dict], selected: list[str], memory_kind: st
             m = r["evaluations"][str(post)]["dense"]
             out.append(
                 "| "
-                + " | ".join([stem, "yes" if post else "no", *(fmt(m.get(k)) for k in METRICS)])
+                + " | ".join([stem, "yes" if post else "no", abs_rel_cell(m.get("abs_rel"), dense_reference),
+                              *(fmt(m.get(k)) for k in METRICS[1:])])
                 + " |"
             )
     return "\n".join(out) + "\n"
@@ -512,10 +564,11 @@ def main(argv: list[str] | None = None) -> int:
         f"Distinct trainings: {len(experiments)}. Total wall time: {time.time() - started:.0f} s.",
         "",
     ]
-    text = "\n".join(header) + "\n" + render_tables(results, selected, memory_kind)
+    baseline = constant_baseline(out / "data")
+    text = "\n".join(header) + "\n" + render_tables(results, selected, memory_kind, baseline)
     (out / "stereo_tables.md").write_text(text)
     (out / "stereo_tables.json").write_text(
-        json.dumps({"data": data, "results": results}, indent=2, default=str)
+        json.dumps({"data": data, "baseline": baseline, "results": results}, indent=2, default=str)
     )
     print(text)
     print(f"written to {out / 'stereo_tables.md'} and {out / 'stereo_tables.json'}")

@@ -157,3 +157,52 @@ def test_stereo_with_zero_padding_collapses(street):
     constant = constant_abs_rel(street["depth"], 80.0, median_scaling=False)
     assert last < first
     assert score > constant
+
+
+# ----------------------------------------------------------------------------- monocular objectives
+#
+# Overfitting with the monocular objectives does not yet beat the constant predictor (issue 17
+# stays open for them; docs/endoscopy.md says what was found). What is tested here is that
+# their minimum lies at the renderer's truth: with the exact depth and poses both losses are
+# far below the same depth with the motion reversed or removed, and below a constant depth
+# with the true motion — so a network stuck above these values is an optimisation problem,
+# not a convention defect.
+
+
+def _true_sigmoid(depth: torch.Tensor, min_depth: float, max_depth: float, scales: int) -> list:
+    d = depth.clone()
+    d[d <= 0] = max_depth  # sky: as far as the network can say
+    b = 1.0 / max_depth
+    sig = ((1.0 / d.clamp(min_depth, max_depth) - b) / (1.0 / min_depth - b)).clamp(0, 1)
+    return [sig if s == 0 else F.interpolate(sig, scale_factor=0.5**s, mode="area") for s in range(scales)]
+
+
+@pytest.mark.parametrize("scene", ["driving", "endoscopy"])
+def test_monocular_losses_are_lowest_at_the_true_depth_and_motion(scene):
+    from depthstream.geometry.pose import relative_pose
+    from depthstream.losses.monocular import endoscopic_loss, monodepth2_loss
+
+    seq = render_sequence(scene, 3, 64, 96, seed=1)
+    target, sources = _images(seq.rgb[1:2]), [_images(seq.rgb[0:1]), _images(seq.rgb[2:3])]
+    P = torch.from_numpy(seq.poses)
+    poses = [relative_pose(P[1:2], P[f : f + 1]).float() for f in (0, 2)]  # T_source_target
+    K = torch.from_numpy(seq.K).float()[None]
+    max_depth = 100.0 if scene == "driving" else 150.0
+    depth = torch.from_numpy(seq.depth[1:2]).float()[:, None]
+    true = _true_sigmoid(depth, 0.1, max_depth, 4)
+    flat = [torch.full_like(s, float(s.median())) for s in true]
+
+    def scaled(k: float) -> list:
+        out = [T.clone() for T in poses]
+        for T in out:
+            T[:, :3, 3] *= k
+        return out
+
+    for loss_fn, key in ((monodepth2_loss, "reprojection"), (endoscopic_loss, "photometric")):
+        def value(disps, Ts):
+            return float(loss_fn(target, sources, disps, Ts, K, max_depth=max_depth)[key])
+
+        best = value(true, poses)
+        assert best < 0.6 * value(true, scaled(-1.0)), loss_fn.__name__
+        assert best < 0.6 * value(true, scaled(0.0)), loss_fn.__name__
+        assert best < 0.8 * value(flat, poses), loss_fn.__name__
