@@ -188,10 +188,12 @@ def evaluate_baselines(layout: ScaredLayout, splits: dict[str, list[SplitEntry]]
     return records
 
 
-def _mark(value: float, baselines: list[float], lower_is_better: bool = True) -> str:
+def _mark(value: float, baselines: list[float], lower_is_better: bool = True, digits: int = 4) -> str:
     """``value`` formatted, with ``(≤ baseline)`` when it does not beat the best baseline."""
+    if not baselines:
+        return f"{value:.{digits}f}"
     best = min(baselines) if lower_is_better else max(baselines)
-    return f"{value:.4f}" + ("" if not baselines or beats(value, best, lower_is_better) else " (≤ baseline)")
+    return f"{value:.{digits}f}" + ("" if beats(value, best, lower_is_better) else " (≤ baseline)")
 
 
 def _train_seconds(run_dir: Path) -> float:
@@ -216,7 +218,7 @@ def format_tables(records: list[dict], header: str) -> str:
     for rec in records:
         i, att, inter, p_abs, p_a1 = ids[rec["row"]]
         m = rec["eval"]["depth"]
-        cells = [_mark(m[k], [b["eval"]["depth"][k] for b in base], k not in higher) for k, _ in DEPTH_COLUMNS]
+        cells = [_mark(m[k], [b["eval"]["depth"][k] for b in base], k not in higher, 3) for k, _ in DEPTH_COLUMNS]
         lines.append(f"| {i}{' (full)' if rec.get('full') else ''} | {tick[att]} | {tick[inter]} | "
                      + " | ".join(cells) + f" | {p_abs:.3f} | {p_a1:.3f} | {rec['train_seconds']:.0f} |")
     sequences = list(records[0]["eval"]["ncc"]) if records else (list(base[0]["eval"]["ncc"]) if base else [])
