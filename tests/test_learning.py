@@ -159,11 +159,69 @@ def test_stereo_with_zero_padding_collapses(street):
     assert score > constant
 
 
+# ----------------------------------------------------------------------------- endoscopic
+
+
+def _monocular_batch(scene: str, hw: tuple[int, int], frames: list[int]) -> dict:
+    seq = render_sequence(scene, max(frames) + 2, *hw, seed=1)
+    return {
+        "image": _images(seq.rgb[frames]),
+        "context": torch.stack(
+            [_images(seq.rgb[[f - 1 for f in frames]]), _images(seq.rgb[[f + 1 for f in frames]])], 1
+        ),
+        "K": torch.from_numpy(seq.K).float()[None].repeat(len(frames), 1, 1),
+        "depth": torch.from_numpy(seq.depth[frames]).float()[:, None],
+    }
+
+
+ENDO_HW = (64, 96)
+
+
+@pytest.fixture(scope="module")
+def cavity() -> dict:
+    return _monocular_batch("endoscopy", ENDO_HW, [1, 2, 3, 4])
+
+
+def _endoscopic_run(batch: dict, order: str | None = None, scale: float | None = None) -> float:
+    from depthstream.training.monocular import EndoscopicObjective
+
+    h, w = ENDO_HW
+    cfg = load_config(
+        CONFIGS / "endo_full.yaml",
+        [f"data.height={h}", f"data.width={w}", "model.num_scales=4", "objective.level_weights=[]",
+         "objective.appearance=false", "objective.correspondence=false"],
+    )
+    objective = EndoscopicObjective(cfg)
+    torch.manual_seed(0)
+    model = SmallDepthNet(1, cfg.model.min_depth, cfg.model.max_depth)
+    objective.pose_net = SmallPoseNet(objective.pose_net.decoder.output_scale if scale is None else scale)
+    if order is not None:
+        objective.pose_order = order
+    overfit(objective, model, batch, steps=50, lr=1e-3)
+    with torch.no_grad():
+        _, out = objective(model, batch)
+    return abs_rel(out["depth"], batch["depth"], 150.0, median_scaling=True)
+
+
+def test_endoscopic_objective_learns_median_scaled_depth(cavity):
+    constant = constant_abs_rel(cavity["depth"], 150.0, median_scaling=True)
+    score = _endoscopic_run(cavity)
+    assert score < 0.7 * constant, (score, constant)
+
+
+def test_af_sfmlearner_pose_order_and_scale_learn_no_depth(cavity):
+    # the defect the defaults avoid (training/monocular.py): "pairs" with 0.001
+    from depthstream.training.monocular import AF_SFMLEARNER_POSE
+
+    constant = constant_abs_rel(cavity["depth"], 150.0, median_scaling=True)
+    assert _endoscopic_run(cavity, *AF_SFMLEARNER_POSE) > 0.9 * constant
+
+
 # ----------------------------------------------------------------------------- monocular objectives
 #
-# Overfitting with the monocular objectives does not yet beat the constant predictor (issue 17
-# stays open for them; docs/endoscopy.md says what was found). What is tested here is that
-# their minimum lies at the renderer's truth: with the exact depth and poses both losses are
+# Overfitting the monodepth2 objective on a driving sequence does not yet beat the constant
+# predictor (issue 17 stays open for it; docs/endoscopy.md says what was found). What is tested
+# here is that both monocular losses have their minimum at the renderer's truth: with the exact depth and poses both losses are
 # far below the same depth with the motion reversed or removed, and below a constant depth
 # with the true motion — so a network stuck above these values is an optimisation problem,
 # not a convention defect.

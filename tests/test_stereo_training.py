@@ -150,7 +150,8 @@ def test_true_disparity_gives_near_zero_appearance_loss_and_a_wrong_one_does_not
         "image_right_raw": torch.ones(1, 3, h, w),
     }
     truth = torch.from_numpy(fx * BASELINE / depth / w).float()[None, None]
-    objective = StereoObjective(stereo_cfg()).eval()
+    # monodepth's zero padding: the scene's black sides are what out-of-image reads return
+    objective = StereoObjective(stereo_cfg(), padding_mode="zeros").eval()
     losses, outputs = objective(FixedDisparityNet(true_sigmoids(truth)), batch)
     assert losses["appearance"] < 1e-3  # 4 scales x 2 views of 0.85 (1-SSIM)/2 + 0.15 L1
     # d_l = d_r = 1/12 of the width everywhere: the maps agree except in the 1/12 of the columns

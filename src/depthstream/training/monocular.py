@@ -26,8 +26,21 @@ Pose-pair conventions (:func:`pose_source_target`), one per cited source:
 * ``"pairs"`` (AF-SfMLearner): the net sees ``(context, target)`` for every context frame
   and its transform is ``T_source_target`` directly.
 
-Output scale of the pose decoder: monodepth2's 0.01 for ``monocular``, AF-SfMLearner's
-0.001 for ``endoscopic`` (:data:`POSE_OUTPUT_SCALE`).
+Output scale of the pose decoder (:data:`POSE_OUTPUT_SCALE`): monodepth2's 0.01.
+
+Both objectives use monodepth2's ``"time"`` order and 0.01 scale. AF-SfMLearner's ``"pairs"``
+and 0.001 (:data:`AF_SFMLEARNER_POSE`) made the endoscopic objective learn no depth on the
+renderer's data (issue 17), for two reasons found by overfitting one sequence:
+
+* with ``"pairs"`` a freshly initialised pose net gives ``(t−1, t)`` and ``(t+1, t)`` nearly
+  the same output, but their true motions are opposite; the loss averages the two sources
+  (no per-pixel minimum in eq. 7), so one of the two stays reversed (cosine −0.99 to the
+  truth after 75 steps) and the depth compromises between them (ranks anti-correlated with
+  the truth). With ``"time"`` both pairs are ``T_later_earlier``, equal at the start as the
+  true motions are (cosine +0.98 after 25 steps);
+* with 0.001 the initial translation is ~40× too small for the initial depth (σ = 0.5, i.e.
+  twice ``min_depth``): the photometric gradient drives the depth to its lower bound, where
+  the sigmoid saturates (a flat ``min_depth`` map that no gradient leaves).
 """
 
 from __future__ import annotations
@@ -48,9 +61,11 @@ from depthstream.models.pose import PoseNet
 from depthstream.training.trainer import NonFiniteLossError, build_optimizer, lr_factor
 
 #: pose-pair convention of each objective (see the module docstring)
-POSE_ORDER: dict[str, str] = {"monocular": "time", "endoscopic": "pairs"}
-#: factor on the pose decoder's raw outputs: monodepth2 0.01, AF-SfMLearner 0.001
-POSE_OUTPUT_SCALE: dict[str, float] = {"monocular": 0.01, "endoscopic": 0.001}
+POSE_ORDER: dict[str, str] = {"monocular": "time", "endoscopic": "time"}
+#: factor on the pose decoder's raw outputs (monodepth2's 0.01; module docstring)
+POSE_OUTPUT_SCALE: dict[str, float] = {"monocular": 0.01, "endoscopic": 0.01}
+#: AF-SfMLearner's own pose order and output scale (the departure the module docstring explains)
+AF_SFMLEARNER_POSE: tuple[str, float] = ("pairs", 0.001)
 #: flow levels of the correspondence module (AF-SfMLearner trains every decoder level of its
 #: position net); fixed, so the Table 5 ablations (depth levels) leave it unchanged
 CORRESPONDENCE_SCALES = 5
@@ -232,8 +247,8 @@ class EndoscopicObjective(nn.Module):
     without gradient (AF-SfMLearner's ``set_train``), each source is registered onto the
     target by the finest flow and the occlusion mask comes from the reverse flow
     (:func:`~depthstream.models.flow.occlusion_mask`); registered images and masks are
-    detached. The appearance net sees ``(registered, target)``; poses use the ``"pairs"``
-    order; the loss is :func:`~depthstream.losses.monocular.endoscopic_loss` with
+    detached. The appearance net sees ``(registered, target)``; poses use the ``"time"``
+    order (:data:`POSE_ORDER`; AF-SfMLearner's ``"pairs"`` in :data:`AF_SFMLEARNER_POSE`); the loss is :func:`~depthstream.losses.monocular.endoscopic_loss` with
     ``objective.lambdas``, ``objective.level_weights`` (empty: ``1/n``), ``ssim_weight`` and
     the model's depth bounds. Without the correspondence module the source stands in for its
     registration (zero flow) and there is no mask; without the appearance module the target
@@ -245,7 +260,7 @@ class EndoscopicObjective(nn.Module):
     ``"registered"`` / ``"masks"`` per source.
     """
 
-    pose_order = "pairs"
+    pose_order = POSE_ORDER["endoscopic"]
 
     def __init__(self, cfg: ExperimentConfig):
         super().__init__()

@@ -1,0 +1,20 @@
+# CPU recipe for the endoscopic full model (issue 17): configs/endo_full.yaml (ID 4: attention,
+# inter-layer loss, motion + appearance + correspondence modules, two-stage step) at 64x96
+# with batch 4 and Adam 1e-3 constant instead of 256x320 and 1e-4 -> 1e-5, so that it learns in
+# minutes on 2 cores. Pose pairs and output scale are monodepth2's (training/monocular.py).
+# docs/endoscopy.md gives the command and the measured result.
+base: endo_full.yaml
+name: endo_recipe_small
+data:
+  height: 64
+  width: 96
+  num_workers: 0
+optim:
+  lr: 1.0e-3
+  schedule: constant
+train:
+  epochs: 15
+  batch_size: 4
+  log_every: 10
+  image_every: 1000
+  out_dir: runs/endo_recipe_small
