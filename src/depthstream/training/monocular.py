@@ -35,8 +35,8 @@ renderer's data (issue 17), for two reasons found by overfitting one sequence:
 * with ``"pairs"`` a freshly initialised pose net gives ``(t−1, t)`` and ``(t+1, t)`` nearly
   the same output, but their true motions are opposite; the loss averages the two sources
   (no per-pixel minimum in eq. 7), so one of the two stays reversed (cosine −0.99 to the
-  truth after 75 steps) and the depth compromises between them (ranks anti-correlated with
-  the truth). With ``"time"`` both pairs are ``T_later_earlier``, equal at the start as the
+  truth after 75 steps) and the depth compromises between them (median-scaled abs_rel no
+  better than a constant depth). With ``"time"`` both pairs are ``T_later_earlier``, equal at the start as the
   true motions are (cosine +0.98 after 25 steps);
 * with 0.001 the initial translation is ~40× too small for the initial depth (σ = 0.5, i.e.
   twice ``min_depth``): the photometric gradient drives the depth to its lower bound, where
@@ -248,7 +248,8 @@ class EndoscopicObjective(nn.Module):
     target by the finest flow and the occlusion mask comes from the reverse flow
     (:func:`~depthstream.models.flow.occlusion_mask`); registered images and masks are
     detached. The appearance net sees ``(registered, target)``; poses use the ``"time"``
-    order (:data:`POSE_ORDER`; AF-SfMLearner's ``"pairs"`` in :data:`AF_SFMLEARNER_POSE`); the loss is :func:`~depthstream.losses.monocular.endoscopic_loss` with
+    order (:data:`POSE_ORDER`; AF-SfMLearner's ``"pairs"`` is :data:`AF_SFMLEARNER_POSE`);
+    the loss is :func:`~depthstream.losses.monocular.endoscopic_loss` with
     ``objective.lambdas``, ``objective.level_weights`` (empty: ``1/n``), ``ssim_weight`` and
     the model's depth bounds. Without the correspondence module the source stands in for its
     registration (zero flow) and there is no mask; without the appearance module the target
