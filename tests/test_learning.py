@@ -257,7 +257,7 @@ def test_monocular_losses_are_lowest_at_the_true_depth_and_motion(scene):
         return out
 
     for loss_fn, key in ((monodepth2_loss, "reprojection"), (endoscopic_loss, "photometric")):
-        def value(disps, Ts):
+        def value(disps, Ts, loss_fn=loss_fn, key=key):
             return float(loss_fn(target, sources, disps, Ts, K, max_depth=max_depth)[key])
 
         best = value(true, poses)
