@@ -15,6 +15,9 @@ from depthstream.models.bottlenecks.recurrent import initial_state
 from depthstream.models.depth_net import build_depth_net
 
 H, W = 64, 96
+# the reference path (the model itself in fp32) for the exact comparisons below; the default
+# backend (OpenVINO bf16) is compared with it in tests/test_backends.py
+EAGER = {"backend": "torch", "precision": "eager"}
 
 
 def _model(bottleneck: str = "recurrent", **args) -> torch.nn.Module:
@@ -77,7 +80,7 @@ def test_streaming_equals_clip_forward(attention_model, clip):
     with torch.no_grad():
         depths, outputs, state = forward_clip(attention_model, clip)
     assert depths.shape == (2, 4, 1, H, W) and len(outputs) == 4
-    streamer = Streamer(attention_model)
+    streamer = Streamer(attention_model, **EAGER)
     for b in range(2):
         streamer.reset()
         streamed = np.stack([streamer.step(clip[b, t]) for t in range(4)])
@@ -89,20 +92,20 @@ def test_streaming_equals_clip_forward(attention_model, clip):
 
 
 def test_state_is_carried_between_steps(attention_model, clip):
-    streamer = Streamer(attention_model)
+    streamer = Streamer(attention_model, **EAGER)
     for t in range(3):
         carried = streamer.step(clip[0, t])
-    fresh = Streamer(attention_model).step(clip[0, 2])
+    fresh = Streamer(attention_model, **EAGER).step(clip[0, 2])
     assert np.abs(carried - fresh).max() > 1e-3  # frame 3 after frames 1-2 is not frame 3 alone
 
 
 def test_reset_restarts_the_sequence(attention_model, clip):
-    streamer = Streamer(attention_model)
+    streamer = Streamer(attention_model, **EAGER)
     for t in range(3):
         streamer.step(clip[0, t])
     streamer.reset()
     after_reset = [streamer.step(clip[1, t]) for t in range(2)]
-    fresh_streamer = Streamer(attention_model)
+    fresh_streamer = Streamer(attention_model, **EAGER)
     fresh = [fresh_streamer.step(clip[1, t]) for t in range(2)]
     for a, b in zip(after_reset, fresh, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -113,8 +116,8 @@ def test_frame_types_agree_and_bad_frames_are_rejected(attention_model):
     as_tensor = torch.from_numpy(rgb).permute(2, 0, 1).float() / 255
     torch.testing.assert_close(frame_to_tensor(rgb), as_tensor)
     torch.testing.assert_close(frame_to_tensor(Image.fromarray(rgb)), as_tensor)
-    depth_np = Streamer(attention_model).step(rgb)
-    depth_t = Streamer(attention_model).step(as_tensor)
+    depth_np = Streamer(attention_model, **EAGER).step(rgb)
+    depth_t = Streamer(attention_model, **EAGER).step(as_tensor)
     np.testing.assert_array_equal(depth_np, depth_t)
     with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
         frame_to_tensor(np.zeros((H, W), dtype=np.uint8))
@@ -124,7 +127,7 @@ def test_frame_types_agree_and_bad_frames_are_rejected(attention_model):
 
 def test_resize_to_network_size_and_back(attention_model):
     frame = torch.rand(3, 2 * H, 2 * W, generator=torch.Generator().manual_seed(2))
-    big = Streamer(attention_model, input_size=(H, W)).step(frame)
+    big = Streamer(attention_model, input_size=(H, W), **EAGER).step(frame)
     assert big.shape == (2 * H, 2 * W)
     small_in = F.interpolate(
         frame[None], size=(H, W), mode="bilinear", align_corners=False, antialias=True

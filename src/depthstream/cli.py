@@ -94,6 +94,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--pose", action="store_true", help="also ATE / rotation error of the pose net on each test sequence")
     p.add_argument("--out", default=None, help="where to write metrics.json / metrics.md (default: beside the checkpoint)")
     p.add_argument("--device", default="auto")
+    p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
+                   help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
     p = add("predict", "Predict depth for an image, a folder of images or a video.")
     p.add_argument("checkpoint")
@@ -103,6 +105,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=10.0, help="frame rate of a written video")
     p.add_argument("--post-process", action="store_true", help="Godard's flip averaging of the prediction")
     p.add_argument("--device", default="auto")
+    p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
+                   help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
     p = add("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.")
     p.add_argument("checkpoint", nargs="?", help="trained model (omit with --gt-depth --gt-pose)")
@@ -119,6 +123,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--voxel-size", type=float, default=None, help="voxel size in the depth unit (default: extent/192)")
     p.add_argument("--max-depth", type=float, default=None, help="ignore depth beyond this")
     p.add_argument("--device", default="auto")
+    p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
+                   help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
     p = add("export", "Export a checkpoint to ONNX (state as explicit inputs/outputs for recurrent models).")
     p.add_argument("checkpoint")
@@ -169,7 +175,9 @@ def _evaluate(args: argparse.Namespace) -> None:
     from depthstream.evaluation.runner import evaluate_offline, evaluate_online, write_report
     from depthstream.inference.predictor import DepthPredictor
 
-    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
+    predictor = DepthPredictor.from_checkpoint(
+        args.checkpoint, device=args.device, post_process=args.post_process, backend=args.backend
+    )
     layout = open_layout(args.format, args.data, depth_source=args.depth_source, split_dir=args.split_dir)
     scared = args.format == "scared"
     cfg = EvalConfig(
@@ -225,7 +233,9 @@ def _evaluate(args: argparse.Namespace) -> None:
 def _predict(args: argparse.Namespace) -> None:
     from depthstream.inference.predictor import DepthPredictor, predict_path
 
-    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
+    predictor = DepthPredictor.from_checkpoint(
+        args.checkpoint, device=args.device, post_process=args.post_process, backend=args.backend
+    )
     outputs = predict_path(predictor, args.input, args.out, raw_format=args.raw, video_fps=args.fps)
     where = outputs.video or (outputs.colour[0].parent if outputs.colour else outputs.raw[0].parent)
     print(f"wrote {len(outputs.raw)} depth map(s): colour-mapped to {where}, raw ({args.raw}) to {outputs.raw[0].parent}")
@@ -243,7 +253,7 @@ def _reconstruct(args: argparse.Namespace) -> None:
     if args.checkpoint is not None and not args.gt_depth:
         from depthstream.inference.predictor import DepthPredictor
 
-        predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device)
+        predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, backend=args.backend)
         depth_fn = predictor.predict
     if args.checkpoint is not None and not args.gt_pose:
         from depthstream.inference.pose import PosePredictor
@@ -322,9 +332,22 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return (ConfigError, DataFormatError, CheckpointError, NonFiniteLossError, FileNotFoundError, KeyError, ValueError)
 
 
+def _log_to_stderr() -> None:
+    """depthstream's INFO log lines (e.g. the inference backend's first-call cost) go to stderr, once."""
+    import logging
+
+    logger = logging.getLogger("depthstream")
+    if not logger.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("depthstream: %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``depthstream`` console script."""
     args = _parser().parse_args(argv)
+    _log_to_stderr()
     try:
         COMMANDS[args.command](args)
     except _user_errors() as err:

@@ -15,6 +15,7 @@ inverse depth of a depth network.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +57,15 @@ def to_tensor_image(image: np.ndarray | Image.Image | torch.Tensor) -> torch.Ten
     return x.unsqueeze(0)
 
 
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes, read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def resize_to_network(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """``(B, 3, H, W)`` images resized to the network's ``size`` (bilinear, antialiased when
     shrinking); returned as they are when they already have it."""
@@ -86,6 +96,12 @@ class DepthPredictor:
         fx_over_width, baseline: stereo: the default calibration, focal length as a fraction
             of the image width and the baseline (depth comes in its unit).
         post_process: Godard's flip post-processing of every prediction (not for stateful models).
+        backend: what runs the network (:mod:`depthstream.inference.backends`): ``"auto"``
+            (OpenVINO on CPUs when installed, bf16 where the CPU has it natively; torch on
+            CUDA), ``"torch"``, ``"onnxruntime"`` or ``"openvino"``. Stereo networks need
+            their disparity output and run on ``torch`` under ``"auto"``.
+        fingerprint: the checkpoint's content hash that keys the compiled-graph cache
+            (default: hashed from the model's weights).
     """
 
     def __init__(
@@ -99,19 +115,26 @@ class DepthPredictor:
         fx_over_width: float | None = None,
         baseline: float | None = None,
         post_process: bool = False,
+        backend: str = "auto",
+        fingerprint: str | None = None,
     ):
-        from depthstream.models.depth_net import optimize_for_inference
+        from depthstream.inference.backends import make_runner, resolve_backend
         from depthstream.training.trainer import select_device
 
         self.device = select_device(device)
         self.model = model.to(self.device).eval()
-        # the default inference path: channels_last + inference_mode, bf16 autocast on CPUs
-        # with native bf16 (fp16 on CUDA); see benchmarks/bench_depth_net.py
-        self.runner = optimize_for_inference(self.model, precision)
-        self.input_size = (int(input_size[0]), int(input_size[1]))
-        self.stateful = bool(getattr(getattr(model, "bottleneck", None), "stateful", False))
         if output not in ("depth", STEREO_OUTPUT):
             raise ValueError(f"output must be 'depth' or '{STEREO_OUTPUT}', got {output!r}.")
+        if output == STEREO_OUTPUT and backend == "auto":
+            backend = "torch"  # the exported graph gives depth, not the stereo disparity
+        self.backend = resolve_backend(backend, self.device)
+        if output == STEREO_OUTPUT and self.backend != "torch":
+            raise ValueError(f"stereo networks run on the torch backend (their disparity output), not '{backend}'.")
+        # the default path (benchmarks/bench_depth_net.py): OpenVINO bf16 on the exported
+        # graph on CPUs; torch channels_last + fp16 autocast on CUDA
+        self.runner = make_runner(self.model, self.backend, precision, fingerprint=fingerprint)
+        self.input_size = (int(input_size[0]), int(input_size[1]))
+        self.stateful = bool(getattr(getattr(model, "bottleneck", None), "stateful", False))
         if post_process and self.stateful:
             raise ValueError(
                 "post_process needs a stateless network (the flipped image would share the state)."
@@ -124,10 +147,12 @@ class DepthPredictor:
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, device: str = "auto", precision: str = "auto", post_process: bool = False
+        cls, path: str | Path, device: str = "auto", precision: str = "auto", post_process: bool = False,
+        backend: str = "auto",
     ) -> DepthPredictor:
         """Load a checkpoint written by ``depthstream train`` (``best.pt`` or ``last.pt``).
 
+        ``backend`` as in the class; the compiled graph is cached under the file's SHA-256.
         A stereo checkpoint (:func:`~depthstream.training.stereo.stereo_checkpoint_info`) gives
         a ``"stereo_disparity"`` predictor with the checkpoint's disparity scale and calibration.
         """
@@ -138,7 +163,7 @@ class DepthPredictor:
         stereo = {} if info is None else {"output": STEREO_OUTPUT, **info}
         return cls(
             model, (size[0], size[1]), device=device, precision=precision,
-            post_process=post_process, **stereo,
+            post_process=post_process, backend=backend, fingerprint=file_sha256(path), **stereo,
         )
 
     def _prepare(self, image: Any) -> tuple[torch.Tensor, tuple[int, int]]:

@@ -9,6 +9,7 @@ keeps the state between calls. Both give the same depths for the same frames.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -61,6 +62,13 @@ class Streamer:
         model: a ``DepthNet``; it is put in eval mode (and moved to ``device`` if given).
         device: where to run; default: where the model's parameters are.
         input_size: ``(H, W)`` the network runs at, e.g. its training size ``(192, 640)``.
+        runner: what runs a frame, called like the model (e.g. a ``DepthPredictor``'s
+            ``runner``); default: :func:`depthstream.inference.backends.make_runner` of
+            ``model`` with ``backend`` and ``precision``.
+        backend: ``"auto"`` (OpenVINO on CPUs when installed, torch on CUDA), ``"torch"``,
+            ``"onnxruntime"``, ``"openvino"`` (:mod:`depthstream.inference.backends`).
+        precision: ``"auto"`` (bf16 on CPUs with native bf16), ``"fp32"``, ``"bf16"``; with
+            the torch backend also ``"eager"`` (the model itself, fp32: the reference).
     """
 
     def __init__(
@@ -69,13 +77,17 @@ class Streamer:
         device: torch.device | str | None = None,
         input_size: tuple[int, int] | None = None,
         runner: Any = None,
+        backend: str = "auto",
+        precision: str = "auto",
     ):
         if device is not None:
             model = model.to(device)
         self.model = model.eval()
-        # what runs a frame: the model itself, or an optimised runner of it
-        # (depthstream.models.depth_net.optimize_for_inference), called like the model
-        self.runner = runner if runner is not None else self.model
+        if runner is None:
+            from depthstream.inference.backends import make_runner
+
+            runner = make_runner(self.model, backend, precision)
+        self.runner = runner
         param = next(model.parameters(), None)
         self.device = (
             torch.device(device)
@@ -90,6 +102,16 @@ class Streamer:
         self.input_size: tuple[int, int] | None = size
         self.state: Any = None
         self.frame_index = 0
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | Path, device: str = "auto", backend: str = "auto", precision: str = "auto"
+    ) -> Streamer:
+        """A Streamer of a checkpoint written by ``depthstream train``, at its training input size."""
+        from depthstream.inference.predictor import DepthPredictor
+
+        predictor = DepthPredictor.from_checkpoint(path, device=device, precision=precision, backend=backend)
+        return cls(predictor.model, device=predictor.device, input_size=predictor.input_size, runner=predictor.runner)
 
     def reset(self) -> None:
         """Start a new sequence: forget the recurrent state (the next frame uses the initial state)."""
