@@ -5,11 +5,13 @@ Measures, in one run and through one inference path, the five rows of the paper'
 convLSTM + attention. Each row's network is the one its Table 1 config builds
 (``configs/recurrent/*.yaml``; random weights: time does not depend on their values).
 
-Inference path: every row runs through the project's one inference path,
-:func:`depthstream.models.depth_net.optimize_for_inference` (``--mode``, default ``auto``:
-on a CPU with native bf16 that is channels_last + bf16 autocast, fp32 heads; on CUDA
-fp16), called once per frame with the state of the previous frame carried, as
-``DepthPredictor.predict`` runs it. The baseline goes the same way (its state is ``None``).
+Inference path: every row runs through the project's default inference path,
+:func:`depthstream.inference.backends.make_runner` (``--backend``, default ``auto``: on a
+CPU OpenVINO on the exported graph, bf16 where the CPU has it natively; on CUDA torch
+fp16; ``--backend torch`` is :func:`~depthstream.models.depth_net.optimize_for_inference`),
+called once per frame with the state of the previous frame carried, as
+``DepthPredictor.predict`` and ``Streamer`` run it. The baseline goes the same way (its
+state is ``None``).
 
 Measurement: every round times one frame of every item in turn (round-robin, the order
 rotated every round), so a load change on a shared machine hits all rows alike; per row the
@@ -18,19 +20,22 @@ times), and "vs baseline" is the median over the rounds of the row's time over t
 baseline's in the same round (:func:`relative_to`). Wall time and the
 process's CPU time are both reported: with one thread the CPU time is the frame's compute
 without the waits for cores that other processes hold. Each recurrent row keeps its
-state across rounds, like a long video.
+state across rounds, like a long video. ``--runs N`` repeats the whole interleaved
+measurement N times and prints each run's "vs baseline" with their median and range, so a
+reader can see whether a difference is beyond the run-to-run noise.
 
-A second table checks that streaming adds nothing: :meth:`Streamer.step` (inside the
-mode's autocast, on the same converted model) of each recurrent model against the
-baseline's per-frame forward plus that model's recurrent bottleneck alone (on the
-encoder's deepest feature, carrying its state), timed in the same rounds.
+With ``--backend torch`` a second table checks that streaming adds nothing:
+:meth:`Streamer.step` (inside the mode's autocast, on the same converted model) of each
+recurrent model against the baseline's per-frame forward plus that model's recurrent
+bottleneck alone (on the encoder's deepest feature, carrying its state), timed in the same
+rounds.
 
 Usage::
 
     python benchmarks/recurrent_speed.py                        # 192x640, 1 and 2 threads
-    python benchmarks/recurrent_speed.py --threads 2 --repeats 30
-    python benchmarks/recurrent_speed.py --extra                # + attention at 256/256 and 512/512 channels
-    python benchmarks/recurrent_speed.py --mode fp32            # fp32 channels_last (eager: plain fp32)
+    python benchmarks/recurrent_speed.py --threads 2 --repeats 20 --runs 5
+    python benchmarks/recurrent_speed.py --extra                # + attention at 128/256 and 512/512 channels
+    python benchmarks/recurrent_speed.py --backend torch --mode fp32   # torch fp32 channels_last
     python benchmarks/recurrent_speed.py --device cuda --threads 0
 """
 
@@ -50,13 +55,13 @@ import torch
 from torch import Tensor, nn
 
 from depthstream.config import ModelConfig, load_config
+from depthstream.inference.backends import BACKENDS, make_runner
 from depthstream.inference.speed import count_gflops, machine_description, synchronize
 from depthstream.inference.streaming import Streamer
 from depthstream.models.depth_net import (
     INFERENCE_MODES,
     InferenceRunner,
     build_depth_net,
-    optimize_for_inference,
 )
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "recurrent"
@@ -80,7 +85,7 @@ PAPER_MS = {
 GOAL = 0.15  # issue 4: attention costs at most +15% over the baseline's time per frame
 
 
-def row_model_config(row: str, hidden_channels: int | None = None) -> ModelConfig:
+def row_model_config(row: str, hidden_channels: int | list[int] | None = None) -> ModelConfig:
     """The :class:`ModelConfig` of a Table 3 row, read from its Table 1 config.
 
     ``init_from`` is cleared (timing needs no trained weights); ``hidden_channels``
@@ -195,14 +200,14 @@ def _gflops(model: nn.Module, image: Tensor) -> float:
 
 
 def measure(
-    height: int, width: int, rounds: int, warmup: int, device: torch.device, mode: str, extra: bool,
-) -> tuple[list[tuple[str, float, Item]], list[tuple[str, Item, Item, Item]], str]:
-    """Build every row, time them round-robin; returns (rows, streaming-check rows, resolved mode)."""
+    height: int, width: int, device: torch.device, backend: str, mode: str, extra: bool,
+) -> tuple[list[tuple[str, float, Item]], list[tuple[str, Item, Item, Item]], list[Item], str]:
+    """Build every row's runner; returns (rows, streaming-check rows, all items to time, resolved path)."""
     specs: list[tuple[str, ModelConfig]] = [(row, row_model_config(row)) for row in ROWS]
-    if extra:  # other widths of the attention block (the configs: layer 1 128, layer 2 256)
+    if extra:  # other widths of the attention block (the configs: 256 per layer)
         specs += [
-            (f"{row}, {c} ch. per layer", row_model_config(row, c))
-            for c in (256, 512)
+            (f"{row}, {'/'.join(map(str, c))} ch.", row_model_config(row, c))
+            for c in ([128, 256], [512, 512])
             for row in ("convGRU + Attention", "convLSTM + Attention")
         ]
     frame = torch.rand(3, height, width, generator=torch.Generator().manual_seed(0)).to(device)
@@ -216,11 +221,14 @@ def measure(
         torch.manual_seed(0)
         model = build_depth_net(cfg).to(device).eval()
         gflops = _gflops(model, image)
-        runner = optimize_for_inference(model, mode)
+        runner = make_runner(model, backend, mode)
         resolved = runner.mode
         step = Item(f"{name}: step", runner_step(runner, image), [])
+        step.run()  # compile / export outside the timed rounds (cached on disk)
         items.append(step)
         rows.append((name, gflops, step))
+        if not isinstance(runner, InferenceRunner):
+            continue  # the streaming check below needs the torch modules
         if name == "Baseline":
             baseline_forward = Item("Baseline: forward", runner_step(runner, image), [])
             items.append(baseline_forward)
@@ -229,8 +237,26 @@ def measure(
             cell = Item(f"{name}: bottleneck", bottleneck_only(runner, image), [])
             items += [stream, cell]
             checks.append((name, stream, baseline_forward, cell))
-    time_round_robin(items, rounds, warmup, device)
-    return rows, checks, resolved
+    return rows, checks, items, resolved
+
+
+def print_runs(rows: list[tuple[str, float, Item]], per_run: list[dict[str, float]]) -> None:
+    """Each run's "vs baseline" per row, with the median and range over the runs."""
+    names = [name for name, _, _ in rows[1:]]
+    print(f"\n| vs baseline, {len(per_run)} interleaved runs | " + " | ".join(f"run {i + 1}" for i in range(len(per_run)))
+          + " | median | min ... max |")
+    print("|---|" + "---:|" * (len(per_run) + 2))
+    for name in names:
+        values = [run[name] for run in per_run]
+        cells = " | ".join(f"{100 * v:+.1f}%" for v in values)
+        print(f"| {name} | {cells} | {100 * statistics.median(values):+.1f}% | "
+              f"{100 * min(values):+.1f} ... {100 * max(values):+.1f}% |")
+    for name in names:
+        if "Attention" in name and "ch." not in name:
+            values = [run[name] for run in per_run]
+            verdict = "meets" if max(values) <= GOAL else ("median meets" if statistics.median(values) <= GOAL else "misses")
+            print(f"goal over {len(per_run)} runs: {name} median {100 * statistics.median(values):+.1f}% "
+                  f"(range {100 * min(values):+.1f} ... {100 * max(values):+.1f}%): {verdict} the +{100 * GOAL:.0f}% goal")
 
 
 def print_tables(rows: list[tuple[str, float, Item]], checks: list[tuple[str, Item, Item, Item]]) -> None:
@@ -250,7 +276,7 @@ def print_tables(rows: list[tuple[str, float, Item]], checks: list[tuple[str, It
             f"{statistics.median(fps):.2f} ± {_std(fps):.2f} | {rel} | {cpu:.1f} | {rel_cpu} | {paper_txt} |"
         )
     for name, _, item in rows:
-        if "Attention" in name and "per layer" not in name:
+        if "Attention" in name and "ch." not in name:
             over = relative_to(item.times, rows[0][2].times)
             over_cpu = relative_to(item.cpu_times, rows[0][2].cpu_times)
             verdict = "meets" if over <= GOAL else "misses"
@@ -278,10 +304,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=3, help="untimed rounds first")
     parser.add_argument("--threads", default="1,2", help="comma-separated torch thread counts; 0: torch's default")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--backend", default="auto", choices=BACKENDS,
+                        help="inference backend (make_runner): auto is the project default")
     parser.add_argument("--mode", default="auto", choices=INFERENCE_MODES,
-                        help="inference path (optimize_for_inference): auto is the project default")
+                        help="precision: auto (bf16 where native), fp32, bf16; torch also eager, fp16")
+    parser.add_argument("--runs", type=int, default=1, help="repeat the interleaved measurement this many times")
     parser.add_argument(
-        "--extra", action="store_true", help="also time attention with 256 and 512 channels in both layers"
+        "--extra", action="store_true", help="also time attention at 128/256 and 512/512 channels"
     )
     args = parser.parse_args(argv)
     device = torch.device(args.device)
@@ -291,13 +320,24 @@ def main(argv: list[str] | None = None) -> int:
         if n > 0:
             torch.set_num_threads(n)
         t0 = time.perf_counter()
-        rows, checks, mode = measure(args.height, args.width, args.repeats, args.warmup, device,
-                                     args.mode, args.extra)
-        print(f"\n## {args.height}x{args.width}, batch 1, device {device}, inference mode {mode!r} "
-              f"(--mode {args.mode}), {args.repeats} rounds after {args.warmup} warm-up")
+        rows, checks, items, mode = measure(args.height, args.width, device, args.backend, args.mode, args.extra)
+        per_run: list[dict[str, float]] = []
+        for _ in range(max(1, args.runs)):
+            start = {item.name: len(item.times) for item in items}
+            time_round_robin(items, args.repeats, args.warmup, device)
+            base = rows[0][2]
+            per_run.append({
+                name: relative_to(item.times[start[item.name]:], base.times[start[base.name]:])
+                for name, _, item in rows[1:]
+            })
+        print(f"\n## {args.height}x{args.width}, batch 1, device {device}, inference path {mode!r} "
+              f"(--backend {args.backend} --mode {args.mode}), {args.runs} run(s) of {args.repeats} rounds "
+              f"after {args.warmup} warm-up each")
         print(machine_description(device))
         print()
         print_tables(rows, checks)
+        if args.runs > 1:
+            print_runs(rows, per_run)
         print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
               f"(above {os.cpu_count()} means the timings were contended); {time.perf_counter() - t0:.0f} s")
         sys.stdout.flush()

@@ -413,3 +413,46 @@ def test_weights_cast_once_compute_what_autocast_computes():
             assert torch.allclose(got["depth"], ref["depth"], rtol=1e-3, atol=0)
     runner = optimize_for_inference(net, mode="bf16")
     assert runner.model is not net and next(runner.model.parameters()).requires_grad is False
+
+
+@pytest.mark.parametrize("case", ["all valid", "first frames", "negative scores", "no past"])
+def test_one_pass_attention_equals_the_equation_by_equation_reference(case):
+    """attend (one batched product for the k scores, one for the context) equals eqs. 9-11
+    written out (attention_weights, attention_context, the no-past rule) on random inputs."""
+    from depthstream.models.bottlenecks.temporal import attend, attend_reference
+
+    g = torch.Generator().manual_seed(7)
+    b, k, c1, c2, h, w = 3, 3, 16, 24, 6, 20
+    h1, h2 = torch.randn(b, c1, h, w, generator=g), torch.randn(b, c2, h, w, generator=g)
+    past_h1, past_h2 = torch.randn(b, k, c1, h, w, generator=g), torch.randn(b, k, c2, h, w, generator=g)
+    valid = torch.ones(b, k)
+    if case == "first frames":
+        valid = torch.tensor([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    elif case == "negative scores":  # every past state anti-aligned: uniform weights
+        past_h1 = -h1.unsqueeze(1).abs().expand(b, k, c1, h, w) * h1.sign().unsqueeze(1)
+    elif case == "no past":
+        valid = torch.zeros(b, k)
+    got = attend(h1, h2, past_h1, past_h2, valid)
+    want = attend_reference(h1, h2, past_h1, past_h2, valid)
+    torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    if case == "no past":
+        torch.testing.assert_close(got, h2)
+    with pytest.raises(ValueError, match="past_h1 must have shape"):
+        attend(h1, h2, past_h1[:, :, :-1], past_h2, valid)
+
+
+def test_attention_model_streams_the_same_with_the_reference_formulation(monkeypatch):
+    """A whole attention network over 5 frames: the one-pass attend gives the depths and states of the reference."""
+    from depthstream.models.bottlenecks import recurrent, temporal
+    from depthstream.models.sequence import forward_clip
+
+    net = build_depth_net(ModelConfig(bottleneck="recurrent", bottleneck_args={
+        "cell": "convlstm", "modification": "attention", "hidden_channels": [16, 32]})).eval()
+    clip = torch.rand(2, 5, 3, H, W, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        depths, _, state = forward_clip(net, clip)
+        monkeypatch.setattr(recurrent, "attend", temporal.attend_reference)
+        ref_depths, _, ref_state = forward_clip(net, clip)
+    torch.testing.assert_close(depths, ref_depths, atol=1e-5, rtol=1e-5)
+    for s, r in zip(state, ref_state, strict=True):
+        torch.testing.assert_close(s, r, atol=1e-5, rtol=1e-5)

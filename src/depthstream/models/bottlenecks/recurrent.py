@@ -221,8 +221,8 @@ class RecurrentBottleneck(nn.Module):
     * ``"attention"`` (mod. 3, eqs. 9-12, two layers): ``H2_t ⊕ u_t``, ``2C``;
 
     ``C`` is the last layer's width. ``hidden_channels`` is one width for every layer or a
-    list with one per layer: e.g. ``[128, 256]`` for attention, where layer 1 only feeds
-    layer 2 and the alignment scores (eq. 10) and layer 2 gives the decoder ``2 x 256``.
+    list with one per layer, e.g. ``[128, 256]``: a narrower attention layer 1 (it only feeds
+    layer 2 and the alignment scores of eq. 10); the Table 1 configs use 256 for both.
 
     For concat / fusion ``H_{t-1}`` is the last layer's hidden state carried in the state,
     i.e. the initial state ``h0`` at the first frame. For attention, the first frames have

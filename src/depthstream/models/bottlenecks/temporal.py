@@ -30,6 +30,18 @@ from torch import Tensor, nn
 SCORE_EPS = 1e-12
 
 
+def _check_history(h1_t: Tensor, past_h1: Tensor, valid: Tensor) -> None:
+    """Raise ValueError unless ``past_h1`` is ``(B, k, *h1_t.shape[1:])`` and ``valid`` is ``(B, k)``."""
+    if torch.jit.is_tracing():  # shapes are symbolic while exporting with a dynamic batch
+        return
+    if past_h1.dim() != 5 or past_h1.shape[0] != h1_t.shape[0] or past_h1.shape[2:] != h1_t.shape[1:]:
+        raise ValueError(
+            f"past_h1 must have shape (B, k, C, h, w) matching h1_t {tuple(h1_t.shape)}, got {tuple(past_h1.shape)}."
+        )
+    if valid.shape != past_h1.shape[:2]:
+        raise ValueError(f"valid must have shape (B, k) = {tuple(past_h1.shape[:2])}, got {tuple(valid.shape)}.")
+
+
 def attention_weights(
     h1_t: Tensor, past_h1: Tensor, valid: Tensor, eps: float = SCORE_EPS
 ) -> Tensor:
@@ -63,19 +75,7 @@ def attention_weights(
         weights ``(B, k)`` in float32: non-negative, summing to 1 over the valid slots of
         each sample (0 everywhere for a sample with no valid slot).
     """
-    if not torch.jit.is_tracing():  # shapes are symbolic while exporting with a dynamic batch
-        if (
-            past_h1.dim() != 5
-            or past_h1.shape[0] != h1_t.shape[0]
-            or past_h1.shape[2:] != h1_t.shape[1:]
-        ):
-            raise ValueError(
-                f"past_h1 must have shape (B, k, C, h, w) matching h1_t {tuple(h1_t.shape)}, got {tuple(past_h1.shape)}."
-            )
-        if valid.shape != past_h1.shape[:2]:
-            raise ValueError(
-                f"valid must have shape (B, k) = {tuple(past_h1.shape[:2])}, got {tuple(valid.shape)}."
-            )
+    _check_history(h1_t, past_h1, valid)
     mask = valid.to(torch.float32)
     query = h1_t.flatten(1).to(torch.float32).unsqueeze(2)  # (B, N, 1)
     keys = past_h1.flatten(2).to(torch.float32)  # (B, k, N)
@@ -112,14 +112,41 @@ def attend(h1_t: Tensor, h2_t: Tensor, past_h1: Tensor, past_h2: Tensor, valid: 
     only context available; using it (rather than zeros) keeps the decoder input
     ``H2_t ⊕ u_t`` on the same scale at every frame of a sequence.
 
+    The same numbers as :func:`attention_weights` followed by :func:`attention_context`
+    (the equation-by-equation reference, tested equal to 1e-5), computed in one pass:
+    the ``k`` scores of eq. 9 as one batched product of the stored layer-1 states (the
+    keys, kept as they are in the history: nothing is recomputed for past frames) with
+    the query, and the weighted sum of eq. 11 as one batched product with the stored
+    layer-2 states, instead of a ``(B, k, C, h, w)`` broadcast product and a reduction.
+
     Args:
         h1_t: layer-1 hidden state at ``t``, ``(B, C1, h, w)``.
         h2_t: layer-2 hidden state at ``t``, ``(B, C2, h, w)``.
         past_h1: ``(B, k, C1, h, w)``; past_h2: ``(B, k, C2, h, w)``; valid: ``(B, k)``.
 
     Returns:
-        ``u_t`` of shape ``(B, C2, h, w)``.
+        ``u_t`` of shape ``(B, C2, h, w)``, in the dtype of ``past_h2``.
     """
+    _check_history(h1_t, past_h1, valid)
+    b, k = past_h1.shape[0], past_h1.shape[1]
+    mask = valid.to(torch.float32)
+    with torch.autocast(h1_t.device.type, enabled=False):  # float32 products, as the docstrings say
+        keys = past_h1.reshape(b, k, -1).to(torch.float32)  # (B, k, N1): the stored states
+        query = h1_t.reshape(b, -1, 1).to(torch.float32)  # (B, N1, 1)
+        scores = torch.bmm(keys, query).squeeze(2).clamp_min(0.0) * mask  # eq. 9, clamped, masked
+        total = scores.sum(dim=1, keepdim=True)
+        count = mask.sum(dim=1, keepdim=True)
+        weights = torch.where(  # eq. 10, uniform where every valid score is <= 0
+            total > SCORE_EPS, scores / total.clamp_min(SCORE_EPS), mask / count.clamp_min(1.0)
+        )
+        values = past_h2.reshape(b, k, -1)  # (B, k, N2)
+        context = torch.bmm(weights.unsqueeze(1).to(values.dtype), values).reshape(h2_t.shape)  # eq. 11
+    return torch.where(count.reshape(b, 1, 1, 1) > 0, context, h2_t)
+
+
+def attend_reference(h1_t: Tensor, h2_t: Tensor, past_h1: Tensor, past_h2: Tensor, valid: Tensor) -> Tensor:
+    """:func:`attend` written equation by equation (:func:`attention_weights`, then
+    :func:`attention_context`, then the no-past rule): the formulation :func:`attend` must equal."""
     weights = attention_weights(h1_t, past_h1, valid)
     context = attention_context(weights, past_h2)
     has_past = (valid.to(torch.float32).sum(dim=1) > 0).reshape(-1, 1, 1, 1)
