@@ -18,7 +18,13 @@ bf16_recast (+ bf16 autocast over the fp32 weights, which autocast casts at ever
 bf16 (+ bf16 autocast with the weights cast once: optimize_for_inference's default path),
 fp16 (the same with fp16, CUDA), jit (torch.jit.trace + freeze,
 oneDNN fusion; CPU), compile (torch.compile), onnx (ONNX Runtime CPUExecutionProvider,
-CPU), train (images/s).
+CPU), openvino_f32 / openvino_bf16 (OpenVINO on the exported graph with
+INFERENCE_PRECISION_HINT f32 / bf16, through depthstream.inference.backends.GraphRunner,
+CPU), default (what DepthPredictor, Streamer, predict, evaluate and the quickstart run:
+make_runner(net, "auto"), i.e. OpenVINO bf16 on CPUs with native bf16), train (images/s).
+The "first call" column is the setup cost of the first frame (tracing, export, compile;
+the graph backends read an on-disk cache on later runs: set DEPTHSTREAM_CACHE to an empty
+folder to measure a cold start).
 """
 
 from __future__ import annotations
@@ -39,7 +45,8 @@ from depthstream.inference.speed import count_gflops, machine_description, time_
 from depthstream.losses import supervised_depth_loss
 from depthstream.models import DepthNet, build_depth_net, cast_weights_for_autocast, disp_to_depth
 
-ALL_VARIANTS = ("eager", "inference_cl", "bf16_recast", "bf16", "fp16", "jit", "compile", "onnx", "train")
+ALL_VARIANTS = ("eager", "inference_cl", "bf16_recast", "bf16", "fp16", "jit", "compile", "onnx",
+                "openvino_f32", "openvino_bf16", "default", "train")
 
 
 class DepthOnly(nn.Module):
@@ -132,6 +139,18 @@ def make_variant(name: str, net: DepthNet, image: Tensor) -> Callable[[], Tensor
             return torch.from_numpy(session.run(None, feed)[0])
 
         return run
+    if name in ("openvino_f32", "openvino_bf16", "default"):
+        from depthstream.inference.backends import GraphRunner, make_runner
+
+        if name == "default":
+            runner = make_runner(net, "auto")
+        else:
+            runner = GraphRunner(net, "openvino", "fp32" if name == "openvino_f32" else "bf16")
+
+        def run() -> Tensor:
+            return runner(image)["depth"]
+
+        return run
     raise ValueError(f"unknown variant {name!r}; choose from {', '.join(ALL_VARIANTS)}.")
 
 
@@ -168,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument(
         "--variants",
-        default="eager,inference_cl,bf16_recast,bf16,jit,compile,onnx,train",
+        default="eager,inference_cl,bf16,jit,onnx,openvino_f32,openvino_bf16,default,train",
         help=f"comma-separated subset of {','.join(ALL_VARIANTS)}",
     )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -235,19 +254,19 @@ def main(argv: list[str] | None = None) -> int:
             continue
         start = time.perf_counter()
         try:
-            run = make_variant(name, net if name in ("eager", "onnx") else cl_net, image)
+            graph = name in ("eager", "onnx", "openvino_f32", "openvino_bf16", "default")
+            run = make_variant(name, net if graph else cl_net, image)
             depth = run().float().cpu()  # first call: compilation / tracing happens here
         except Exception as err:  # noqa: BLE001 - a variant that fails is reported, not fatal
             rows[name] = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:90]}"
             continue
         setup_s = time.perf_counter() - start
         rel = (depth - reference).abs() / reference
-        note = f"   (setup {setup_s:.1f} s)" if setup_s > 5 else ""
-        rows[name] = f"{rel.max().item():>16.2e}{rel.mean().item():>17.2e}{note}"
+        rows[name] = f"{rel.max().item():>16.2e}{rel.mean().item():>17.2e}{setup_s:>14.1f}"
         runs[name] = run
     # round robin: every variant sees the same background load, which varies on shared cores
     times = time_round_robin(runs, args.repeats, args.warmup, device)
-    print(f"{'variant':<14}{'ms/frame':>10}{'fps':>8}{'max rel Δdepth':>16}{'mean rel Δdepth':>17}")
+    print(f"{'variant':<14}{'ms/frame':>10}{'fps':>8}{'max rel Δdepth':>16}{'mean rel Δdepth':>17}{'first call s':>14}")
     for name, row in rows.items():
         if name in times:
             ms = times[name]

@@ -89,9 +89,10 @@ def count_gflops(net: nn.Module, image: Tensor) -> float:
 
 
 def print_inference_table(height: int = 192, width: int = 640, repeats: int = 10, encoder: str = "resnet18") -> dict[str, float]:
-    """Print ms/frame at batch 1 of plain fp32 eager beside each optimised inference path
-    (``optimize_for_inference`` modes) of a freshly built depth net, measured in one run
-    in interleaved rounds; returns the medians."""
+    """Print ms/frame at batch 1 of plain fp32 eager beside each optimised torch path
+    (``optimize_for_inference`` modes) and the default backend (``make_runner(net, "auto")``:
+    OpenVINO on CPUs) of a freshly built depth net, measured in one run in interleaved
+    rounds; returns the medians."""
     import copy
 
     from depthstream.config import ModelConfig
@@ -115,6 +116,11 @@ def print_inference_table(height: int = 192, width: int = 640, repeats: int = 10
     for mode in modes:
         runner = optimize_for_inference(copy.deepcopy(net), mode)
         runs[f"{mode} (channels_last, inference_mode)"] = lambda r=runner: r(image)
+    from depthstream.inference.backends import make_runner
+
+    default = make_runner(copy.deepcopy(net), "auto")
+    default(image)  # export / compile (cached on disk) outside the timed rounds
+    runs[f"default backend: {getattr(default, 'mode', 'torch')}"] = lambda: default(image)
     gflops = count_gflops(net, image)
     results = time_round_robin(runs, repeats=repeats, warmup=2, device=device)
     params = sum(p.numel() for p in net.parameters()) / 1e6
