@@ -25,7 +25,7 @@ def test_overrides_nested_and_typed():
     [
         ("optim.lrr=1", "unknown config key 'optim.lrr'"),
         ("train.epochs=ten", "'train.epochs' must be an integer"),
-        ("train.amp=3", "'train.amp' must be true or false"),
+        ("train.amp=3", "'train.amp' has the wrong type"),
         ("eval.crop=middle", "'eval.crop' is 'middle'"),
         ("data.height=100", "'data.height' must be a positive multiple of 32"),
         ("noequals", "must look like key=value"),

@@ -126,7 +126,9 @@ class TrainConfig:
     batch_size: int = 24
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
-    amp: bool = False
+    # mixed precision (training.trainer.resolve_amp): "auto" = bf16 autocast + channels_last on CPUs
+    # with native bf16, fp16 + GradScaler on CUDA, float32 otherwise; true behaves as "auto"; false = float32
+    amp: bool | str = False
     max_steps_per_epoch: int = 0  # 0: the whole epoch
     log_every: int = 10
     image_every: int = 200
@@ -257,6 +259,7 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
         (cfg.optim.lr > 0, "optim.lr", "positive"),
         (cfg.train.epochs >= 1, "train.epochs", "at least 1"),
         (cfg.train.batch_size >= 1, "train.batch_size", "at least 1"),
+        (cfg.train.amp in (True, False, "auto"), "train.amp", "true, false or auto"),
         (1 <= cfg.model.num_scales <= 5, "model.num_scales", "between 1 and 5"),
     ]
     bad_parts = [p for p in cfg.model.init_parts if p not in ("encoder", "bottleneck", "decoder")]

@@ -149,6 +149,25 @@ def init_distributed(device_name: str = "auto") -> DistributedContext:
     return ctx
 
 
+def resolve_amp(amp: bool | str, device: torch.device) -> tuple[torch.dtype | None, torch.amp.GradScaler | None, bool]:
+    """``train.amp`` on ``device`` → (autocast dtype or None, GradScaler or None, channels_last).
+
+    ``"auto"`` and ``true``: fp16 autocast + GradScaler + channels_last on CUDA; bf16 autocast +
+    channels_last on CPUs with native bf16 (AVX512-BF16 / AMX, the inference path's check,
+    :func:`~depthstream.models.depth_net.cpu_has_fast_bf16`); float32 otherwise (emulated
+    bf16 is slower than float32). ``false``: float32, default memory format.
+    """
+    from depthstream.models.depth_net import cpu_has_fast_bf16
+
+    if amp is False or amp == "false":
+        return None, None, False
+    if device.type == "cuda":
+        return torch.float16, torch.amp.GradScaler("cuda"), True
+    if device.type == "cpu" and cpu_has_fast_bf16():
+        return torch.bfloat16, None, True
+    return None, None, False
+
+
 def train_step(
     model: nn.Module,
     objective: Objective,
@@ -250,11 +269,11 @@ def fit(
         params += list(objective_module.parameters())
     optimizer = build_optimizer(params, cfg.optim)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda e: lr_factor(e, cfg.optim))
-    amp_dtype = None
-    scaler = None
-    if cfg.train.amp:
-        amp_dtype = torch.float16 if device.type == "cuda" else torch.bfloat16
-        scaler = torch.amp.GradScaler("cuda") if device.type == "cuda" else None
+    amp_dtype, scaler, channels_last = resolve_amp(cfg.train.amp, device)
+    if channels_last:
+        model.to(memory_format=torch.channels_last)
+        if objective_module is not None:
+            objective_module.to(memory_format=torch.channels_last)
 
     state = TrainerState()
     if resume:
