@@ -27,6 +27,15 @@ rendered quickstart data) for N steps twice from the same initial weights and ba
 fp32 and with ``train.amp: auto``, and prints the two loss curves' relative difference
 against bf16's rounding (2^-8 = 0.39 %).
 
+Measured 2026-12-15 on the 2-core Intel Xeon dev machine (AVX512-BF16 / AMX), loaded by other
+jobs (load average 7-14): ``--loss-curve 50 --threads 2`` on a smaller render of the
+quickstart data (5 x 16 frames at 96x320): step 1 equal, steps 1-10 within 0.89 % (mean
+0.17 %), then the two runs drift apart (steps 11-25 mean 3.7 %, max 11 %; 26-50 mean 5.6 %,
+max 28 %; the 50-step mean losses 9.21 / 9.28): not within bf16 rounding, so ``train.amp``
+stays ``false`` by default. The speed table at 64x224, batch 2, 2 rounds, 1 thread (the full
+192x640 run did not fit the session on the loaded machine): monodepth2 0.31 images/s,
+depthstream fp32 1.03x, amp auto 1.26x monodepth2 (goal: 2x).
+
 Usage::
 
     python benchmarks/bench_train_step.py                    # 192x640, batch 4, 5 rounds
