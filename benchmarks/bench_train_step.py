@@ -32,9 +32,9 @@ jobs (load average 7-14): ``--loss-curve 50 --threads 2`` on a smaller render of
 quickstart data (5 x 16 frames at 96x320): step 1 equal, steps 1-10 within 0.89 % (mean
 0.17 %), then the two runs drift apart (steps 11-25 mean 3.7 %, max 11 %; 26-50 mean 5.6 %,
 max 28 %; the 50-step mean losses 9.21 / 9.28): not within bf16 rounding, so ``train.amp``
-stays ``false`` by default. The speed table at 64x224, batch 2, 2 rounds, 1 thread (the full
-192x640 run did not fit the session on the loaded machine): monodepth2 0.31 images/s,
-depthstream fp32 1.03x, amp auto 1.26x monodepth2 (goal: 2x).
+stays ``false`` by default. The speed table, ``--rounds 2 --threads 2`` at 192x640, batch 4
+(load average 1.6 at the end): monodepth2 4.57 s/step (0.88 images/s), depthstream fp32
+3.99 s (1.14x), amp auto 2.51 s (1.59 images/s, 1.83x monodepth2): the 2x goal is not met.
 
 Usage::
 
