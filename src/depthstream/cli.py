@@ -129,6 +129,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="where to write metrics.json / metrics.md (default: beside the checkpoint)")
     p.add_argument("--device", default="auto")
     p.add_argument("--report", action="store_true", help="also write <out>/report.html (tables, plots, worst frames)")
+    p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
+                   help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
     p = add("predict", "Predict depth for an image, a folder of images or a video.")
     p.add_argument("checkpoint")
@@ -143,6 +145,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun-spawn", action="store_true", help="stream into a Rerun viewer started for it (instead of a file)")
     p.add_argument("--intrinsics", default=None,
                    help="fx,fy,cx,cy at the input resolution for --rerun's point cloud (default: monodepth2's KITTI 0.58 W, 1.92 H)")
+    p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
+                   help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
     p = add("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.")
     p.add_argument("checkpoint", nargs="?", help="trained model (omit with --gt-depth --gt-pose)")
@@ -160,6 +164,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-depth", type=float, default=None, help="ignore depth beyond this")
     p.add_argument("--device", default="auto")
     p.add_argument("--report", action="store_true", help="also write <out>/report.html (3D view, camera path)")
+    p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
+                   help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
     p = add("export", "Export a checkpoint to ONNX (state as explicit inputs/outputs for recurrent models).")
     p.add_argument("checkpoint")
@@ -272,7 +278,9 @@ def _evaluate(args: argparse.Namespace) -> None:
     from depthstream.evaluation.runner import evaluate_offline, evaluate_online, write_report
     from depthstream.inference.predictor import DepthPredictor
 
-    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
+    predictor = DepthPredictor.from_checkpoint(
+        args.checkpoint, device=args.device, post_process=args.post_process, backend=args.backend
+    )
     layout, cfg, entries, summary = _evaluation_protocol(args)
     from depthstream.data.formats import held_out_note
 
@@ -365,7 +373,9 @@ def _predict(args: argparse.Namespace) -> None:
         if args.rerun and not args.rerun.endswith(".rrd"):
             raise ValueError(f"--rerun writes a Rerun recording: give a .rrd file, got '{args.rerun}'.")
         intrinsics = parse_intrinsics(args.intrinsics) if args.intrinsics else None
-    predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
+    predictor = DepthPredictor.from_checkpoint(
+        args.checkpoint, device=args.device, post_process=args.post_process, backend=args.backend
+    )
     logger = _rerun_logger(args, intrinsics) if rerun else None
     try:
         outputs = predict_path(predictor, args.input, args.out, raw_format=args.raw, video_fps=args.fps,
@@ -405,7 +415,7 @@ def _reconstruct(args: argparse.Namespace) -> None:
     if args.checkpoint is not None and not args.gt_depth:
         from depthstream.inference.predictor import DepthPredictor
 
-        predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device)
+        predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, backend=args.backend)
         depth_fn = predictor.predict
     if args.checkpoint is not None and not args.gt_pose:
         from depthstream.inference.pose import PosePredictor
@@ -509,9 +519,22 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return (ConfigError, DataFormatError, CheckpointError, NonFiniteLossError, FileNotFoundError, KeyError, ValueError)
 
 
+def _log_to_stderr() -> None:
+    """depthstream's INFO log lines (e.g. the inference backend's first-call cost) go to stderr, once."""
+    import logging
+
+    logger = logging.getLogger("depthstream")
+    if not logger.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("depthstream: %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``depthstream`` console script."""
     args = _parser().parse_args(argv)
+    _log_to_stderr()
     quiet_before = os.environ.get("TQDM_DISABLE")
     if getattr(args, "quiet", False):
         os.environ["TQDM_DISABLE"] = "1"  # tqdm reads it as the default of disable=; covers every bar
