@@ -10,3 +10,48 @@ torch.set_num_threads(1)
 @pytest.fixture(autouse=True)
 def _seed():
     torch.manual_seed(0)
+
+
+# ----------------------------------------------------------------------------- shared synthetic data
+# Rendered once per session and shared by the tests that train configs (tests/test_configs_train.py,
+# tests/test_seeding.py): keep them tiny, never write into them.
+
+
+def _without_ground_truth(src, dst, patterns):
+    """A copy of the tree ``src`` at ``dst`` without the files matching ``patterns`` (GT depth)."""
+    import shutil
+
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(*patterns))
+    return dst
+
+
+@pytest.fixture(scope="session")
+def synth_kitti(tmp_path_factory):
+    """KITTI raw tree: 3 drives (train / val / test) of 8 frames at 128x256, LiDAR + proj_depth + stereo."""
+    from depthstream.data.synth import synthesize
+
+    root = tmp_path_factory.mktemp("synth_kitti") / "kitti"
+    return synthesize("driving", root, sequences=3, frames=8, height=128, width=256, seed=0, progress=False)
+
+
+@pytest.fixture(scope="session")
+def synth_kitti_no_gt(synth_kitti, tmp_path_factory):
+    """The same drives without any ground-truth depth (no velodyne_points, no proj_depth)."""
+    return _without_ground_truth(synth_kitti, tmp_path_factory.mktemp("synth_kitti_no_gt") / "kitti",
+                                 ["velodyne_points", "proj_depth"])
+
+
+@pytest.fixture(scope="session")
+def synth_scared(tmp_path_factory):
+    """SCARED tree: 3 keyframes of 6 frames at 64x80 with ground truth and poses."""
+    from depthstream.data.synth import synthesize
+
+    root = tmp_path_factory.mktemp("synth_scared") / "scared"
+    return synthesize("endoscopy", root, sequences=3, frames=6, height=64, width=80, seed=0, progress=False)
+
+
+@pytest.fixture(scope="session")
+def synth_scared_no_gt(synth_scared, tmp_path_factory):
+    """The SCARED tree without its groundtruth/ folders (how SCARED's training keyframes come)."""
+    return _without_ground_truth(synth_scared, tmp_path_factory.mktemp("synth_scared_no_gt") / "scared",
+                                 ["groundtruth"])

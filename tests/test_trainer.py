@@ -1,4 +1,7 @@
-"""The training loop on a toy problem: exact resumption, DDP equivalence, non-finite guard."""
+"""The training loop on a toy problem: exact resumption, DDP equivalence (with and without
+BatchNorm), non-finite guard, last.pt before validation, the validation score that picks best.pt."""
+
+import json
 
 import os
 import socket
@@ -15,17 +18,23 @@ from depthstream.training.trainer import NonFiniteLossError, fit, lr_factor
 
 
 class NoisyPairs(Dataset):
-    """x → 3x + 1 with per-sample augmentation noise drawn from the global RNG."""
+    """x → 3x + 1 with per-sample augmentation noise from a generator of (seed, epoch, index),
+    the way the real datasets draw their augmentation (the trainer calls ``set_epoch``)."""
 
-    def __init__(self, n=24):
+    def __init__(self, n=24, seed=3):
         g = torch.Generator().manual_seed(1)
         self.x = torch.randn(n, 4, generator=g)
+        self.seed, self.epoch = seed, 0
+
+    def set_epoch(self, epoch):
+        self.epoch = epoch
 
     def __len__(self):
         return len(self.x)
 
     def __getitem__(self, i):
-        noise = 0.01 * torch.randn(4)  # seeded per (seed, epoch, index) by the trainer
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch * 10_007 + i)
+        noise = 0.01 * torch.randn(4, generator=g)
         return {"x": self.x[i] + noise, "y": 3 * self.x[i] + 1}
 
 
@@ -104,6 +113,89 @@ def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _bn_model():
+    torch.manual_seed(0)
+    return nn.Sequential(nn.Linear(4, 8, bias=False), nn.BatchNorm1d(8), nn.Tanh(), nn.Linear(8, 4))  # no bias before BN: its gradient is 0 up to rounding, which Adam would amplify
+
+
+def _ddp_bn_worker(rank, world, port, out_dir):
+    """Two DDP runs of the BatchNorm model in one process group: sync_batchnorm on, then off."""
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    for sync in ("true", "false"):
+        cfg = load_config(None, [f"train.out_dir={out_dir}/{sync}", "train.epochs=1", "train.batch_size=4", "train.device=cpu",
+                                 "train.progress=false", "optim.lr=0.05", "train.seed=3", "train.max_steps_per_epoch=2",
+                                 f"train.sync_batchnorm={sync}"])
+        model = _bn_model()
+        fit(cfg, model, Mse(), NoisyPairs(16))
+        if rank == 0:
+            torch.save(model.state_dict(), f"{out_dir}/{sync}/final_weights.pt")
+    torch.distributed.barrier()
+    torch.distributed.destroy_process_group()
+
+
+def test_two_process_ddp_with_batchnorm_equals_one_process_only_with_sync_batchnorm(tmp_path):
+    ctx = mp.get_context("spawn")
+    port = _free_port()
+    procs = [ctx.Process(target=_ddp_bn_worker, args=(r, 2, port, tmp_path / "ddp")) for r in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(timeout=240)
+        assert p.exitcode == 0
+    cfg = load_config(None, [f"train.out_dir={tmp_path / 'single'}", "train.epochs=1", "train.batch_size=8", "train.device=cpu",
+                             "train.progress=false", "optim.lr=0.05", "train.seed=3", "train.max_steps_per_epoch=2"])
+    model = _bn_model()
+    fit(cfg, model, Mse(), NoisyPairs(16))
+    single = model.state_dict()
+    synced = torch.load(tmp_path / "ddp" / "true" / "final_weights.pt", weights_only=True)
+    plain = torch.load(tmp_path / "ddp" / "false" / "final_weights.pt", weights_only=True)
+    assert set(synced) == set(single)  # SyncBatchNorm keeps BatchNorm's state-dict keys
+    for key, value in single.items():  # weights after two steps and the running statistics
+        assert torch.allclose(value.float(), synced[key].float(), atol=1e-5), key
+    # each process normalising its own half of the batch is a different step
+    differences = [float((single[k].float() - plain[k].float()).abs().max()) for k in single]
+    assert max(differences) > 1e-3
+
+
+def test_last_checkpoint_is_written_before_validation(tmp_path):
+    class ValidationFailed(Exception):
+        pass
+
+    def failing_validation(model, loader):
+        raise ValidationFailed
+
+    cfg = _cfg(tmp_path, "v")
+    with pytest.raises(ValidationFailed):
+        fit(cfg, _model(), Mse(), NoisyPairs(), NoisyPairs(8), validate=failing_validation)
+    state = load_checkpoint(tmp_path / "v" / "last.pt")["trainer_state"]
+    assert (state["epoch"], state["step_in_epoch"], state["global_step"]) == (1, 0, 6)  # the epoch is kept
+
+
+def test_best_checkpoint_follows_the_named_validation_score(tmp_path):
+    scores = iter([3.0, 1.0, 2.0])
+
+    def validate(model, loader):
+        return {"photometric": next(scores), "abs_rel": 0.0, "loss": 0.0}  # only the named score counts
+
+    validate.score = "photometric"
+    cfg = _cfg(tmp_path, "s", **{"train.epochs": 3})
+    run = fit(cfg, _model(), Mse(), NoisyPairs(), NoisyPairs(8), validate=validate)
+    records = json.loads((run / "metrics.json").read_text())
+    assert [r["score"] for r in records] == ["val_photometric"] * 3
+    assert [r["best"] for r in records] == [True, True, False]
+    assert [r["val_photometric"] for r in records] == [3.0, 1.0, 2.0]
+    best = load_checkpoint(run / "best.pt")["trainer_state"]
+    assert best["epoch"] == 2 and best["best_metric"] == 1.0
+    # a resumed run reads the validation records back from metrics.json (last.pt predates them)
+    scores = iter([0.5])
+    cfg = _cfg(tmp_path, "s", **{"train.epochs": 4})
+    fit(cfg, _model(), Mse(), NoisyPairs(), NoisyPairs(8), validate=validate, resume=True)
+    records = json.loads((run / "metrics.json").read_text())
+    assert [r.get("val_photometric") for r in records] == [3.0, 1.0, 2.0, 0.5]
+    assert load_checkpoint(run / "best.pt")["trainer_state"]["epoch"] == 4
 
 
 def _ddp_worker(rank, world, port, out_dir):

@@ -133,6 +133,12 @@ class TrainConfig:
     checkpoint_every: int = 0  # steps between mid-epoch checkpoints; 0: end of epoch only
     out_dir: str = "runs/experiment"
     progress: bool = True
+    # DDP (world size > 1): BatchNorm over every process's batch, so a step equals one process
+    # on the combined batch (depthstream.training.sync_batchnorm); no effect in one process
+    sync_batchnorm: bool = True
+    # the validation metric that picks best.pt (lower is better): auto = abs_rel where the
+    # validation set has ground truth, else the objective's photometric reprojection error
+    val_score: str = "auto"  # auto | abs_rel | photometric | loss
 
 
 @dataclass
@@ -168,6 +174,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "objective.depth_loss": ("l1", "berhu", "l2"),
     "optim.schedule": ("exponential", "step", "constant"),
     "eval.crop": ("garg", "eigen", "none"),
+    "train.val_score": ("auto", "abs_rel", "photometric", "loss"),
 }
 
 

@@ -9,7 +9,9 @@ writing leaves the previous checkpoint intact.
 from __future__ import annotations
 
 import os
+import pickle
 import random
+import re
 from pathlib import Path
 from typing import Any
 
@@ -41,8 +43,24 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise CheckpointError(f"checkpoint '{path}' does not exist.")
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise CheckpointError(_refusal(path, str(err))) from None
     except Exception as err:  # noqa: BLE001 - any failure means the file is unusable
         raise CheckpointError(f"checkpoint '{path}' could not be read ({type(err).__name__}: {err}).") from None
+
+
+def _refusal(path: Path, reason: str) -> str:
+    """One sentence for a file that ``weights_only`` loading refused.
+
+    torch's own message advises retrying with ``weights_only=False``, which would run the
+    pickled code; this one names the object instead and does not pass that advice on.
+    """
+    found = re.search(r"GLOBAL ([\w.]+)", reason)
+    what = f"the executable object '{found.group(1)}'" if found else "executable objects"
+    return (
+        f"checkpoint '{path}' contains {what} (pickled code, not only tensors and numbers) "
+        "and will not be loaded; depthstream loads weights only."
+    )
 
 
 def rng_state() -> dict[str, Any]:

@@ -41,7 +41,14 @@ from torch import Tensor, nn
 from depthstream.config import ConfigError, ExperimentConfig
 from depthstream.data import sample as keys
 from depthstream.geometry import warp_by_depth_pose
-from depthstream.losses.monocular import correspondence_loss, endoscopic_loss, monodepth2_loss
+from depthstream.losses.monocular import (
+    correspondence_loss,
+    endoscopic_loss,
+    min_reprojection,
+    monodepth2_loss,
+    warp_sources,
+)
+from depthstream.losses.photometric import photometric_error
 from depthstream.models.appearance import AppearanceNet, calibrate_brightness
 from depthstream.models.flow import CorrespondenceNet, occlusion_mask, register, upsample_flow
 from depthstream.models.pose import PoseNet
@@ -150,6 +157,31 @@ def _synthesised(source: Tensor, depth: Tensor, T: Tensor, K: Tensor) -> tuple[T
     return warped, valid
 
 
+def reprojection_score(batch: dict[str, Any], outputs: dict[str, Any], alpha: float) -> dict[str, Tensor]:
+    """The photometric reprojection error of each validation sample: the validation score
+    of the monocular objectives where the frames have no ground truth.
+
+    Every context frame is warped into the target view with the predicted depth and pose
+    (:func:`~depthstream.losses.monocular.warp_sources`), the per-pixel minimum over the
+    sources of ``α (1 − SSIM)/2 + (1 − α) L1`` (monodepth2 eqs. 1 and 4, no auto-mask, no
+    smoothness) is averaged over the image.
+
+    Args:
+        batch: the validation batch (``image`` or ``image_raw``, ``context`` or ``context_raw``
+            ``(B, S, 3, H, W)``, ``K``).
+        outputs: the objective's outputs on it (``depth`` ``(B, 1, H, W)``, ``poses``).
+        alpha: the SSIM weight.
+
+    Returns:
+        ``{"photometric": (B,)}``, lower is better.
+    """
+    target = batch.get(keys.IMAGE_RAW, batch[keys.IMAGE]).float()
+    sources = list(batch.get(keys.CONTEXT_RAW, batch[keys.CONTEXT]).float().unbind(1))
+    warped = warp_sources(sources, outputs["depth"].float(), outputs["poses"], batch[keys.INTRINSICS])
+    errors = torch.cat([photometric_error(w, target, alpha) for w in warped], dim=1)
+    return {"photometric": min_reprojection(errors).mean(dim=(1, 2, 3))}
+
+
 class MonocularObjective(nn.Module):
     """monodepth2's monocular objective (Godard et al. 2019) with its own :class:`PoseNet`.
 
@@ -165,6 +197,8 @@ class MonocularObjective(nn.Module):
     """
 
     pose_order = "time"
+    #: the metric of :meth:`validation_terms` that picks ``best.pt`` without ground truth
+    validation_score = "photometric"
 
     def __init__(self, cfg: ExperimentConfig):
         super().__init__()
@@ -196,6 +230,10 @@ class MonocularObjective(nn.Module):
             "warped": warped, "warped_valid": valid, "poses": [p.detach() for p in poses],
         }
         return losses, outputs
+
+    def validation_terms(self, batch: dict[str, Any], outputs: dict[str, Any]) -> dict[str, Tensor]:
+        """Per-sample validation scores from one forward's outputs (:func:`reprojection_score`)."""
+        return reprojection_score(batch, outputs, self.alpha)
 
 
 class EndoscopicObjective(nn.Module):
@@ -246,6 +284,8 @@ class EndoscopicObjective(nn.Module):
     """
 
     pose_order = "pairs"
+    #: the metric of :meth:`validation_terms` that picks ``best.pt`` without ground truth
+    validation_score = "photometric"
 
     def __init__(self, cfg: ExperimentConfig):
         super().__init__()
@@ -427,3 +467,8 @@ class EndoscopicObjective(nn.Module):
         losses, outputs = self.depth_losses(model, batch)
         losses.update(stage1)
         return losses, outputs
+
+    def validation_terms(self, batch: dict[str, Any], outputs: dict[str, Any]) -> dict[str, Tensor]:
+        """Per-sample validation scores from one forward's outputs (:func:`reprojection_score`,
+        against the uncalibrated target); the validator adds the NCC of eq. 13 from ``warped``."""
+        return reprojection_score(batch, outputs, self.alpha)

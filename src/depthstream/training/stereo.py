@@ -45,7 +45,8 @@ from torch import Tensor, nn
 
 from depthstream.config import ConfigError, ExperimentConfig
 from depthstream.data import sample as keys
-from depthstream.losses.stereo import disparity_to_depth, sigmoid_to_disparity, stereo_loss
+from depthstream.losses.photometric import photometric_error
+from depthstream.losses.stereo import disparity_to_depth, reconstruct_views, sigmoid_to_disparity, stereo_loss
 
 #: ``DepthPredictor`` output type of a stereo-trained network (left disparity, width fraction).
 STEREO_OUTPUT = "stereo_disparity"
@@ -111,6 +112,9 @@ class StereoObjective(nn.Module):
             data, clips, a decoder without two output channels, bad weights).
     """
 
+    #: the metric of :meth:`validation_terms` that picks ``best.pt`` without ground truth
+    validation_score = "photometric"
+
     def __init__(self, cfg: ExperimentConfig):
         super().__init__()
         _check_config(cfg)
@@ -159,6 +163,14 @@ class StereoObjective(nn.Module):
                 self.baseline.copy_(baseline.mean())
         outputs = {"depth": depth, "image": left, "gt": batch.get(keys.DEPTH), "disp": disps}
         return losses, outputs
+
+    def validation_terms(self, batch: dict[str, Any], outputs: dict[str, Any]) -> dict[str, Tensor]:
+        """Per-sample photometric error of the two views rebuilt from each other at the finest
+        scale (the appearance term of eq. 1 without weights): ``{"photometric": (B,)}``."""
+        left, right = batch[keys.IMAGE].float(), batch[keys.IMAGE_RIGHT].float()
+        left_est, right_est = reconstruct_views(outputs["disp"][0], left, right)
+        error = photometric_error(left_est, left, self.alpha) + photometric_error(right_est, right, self.alpha)
+        return {"photometric": error.mean(dim=(1, 2, 3)) / 2}
 
 
 def stereo_checkpoint_info(checkpoint: dict[str, Any]) -> dict[str, float] | None:

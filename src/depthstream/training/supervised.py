@@ -72,40 +72,76 @@ def depth_panel(batch: dict[str, Any], outputs: dict[str, Any]) -> Tensor:
     )
 
 
-def make_depth_validator(objective, eval_cfg: EvalConfig):
-    """A ``validate(model, loader)`` for :func:`depthstream.training.trainer.fit`: the mean
-    objective loss and the Eigen metrics (against the training-resolution GT, no crop,
-    median scaling as configured) over the validation set."""
-    from depthstream.evaluation import MetricsAccumulator, compute_depth_metrics
+def _depth_metrics(outputs: dict[str, Any], eval_cfg: EvalConfig, acc: Any) -> None:
+    """Add each sample's Eigen metrics (no crop, training-resolution GT) to ``acc``."""
+    from depthstream.evaluation import compute_depth_metrics
+
+    for pred, gt in zip(outputs["depth"][:, 0], outputs["gt"][:, 0]):
+        valid = (gt > eval_cfg.min_depth) & (gt < eval_cfg.max_depth)
+        if int(valid.sum()) == 0:
+            continue
+        metrics = compute_depth_metrics(
+            pred.float().cpu().numpy(), gt.float().cpu().numpy(),
+            min_depth=eval_cfg.min_depth, max_depth=eval_cfg.max_depth, median_scaling=eval_cfg.median_scaling,
+        )
+        acc.add(metrics, "val")
+
+
+def _ncc(batch: dict[str, Any], outputs: dict[str, Any]) -> Tensor:
+    """Per-sample NCC (eq. 13, the evaluation's window) of the target and the frame
+    synthesised from the first context frame (``outputs["warped"]``) over its valid pixels."""
+    from depthstream.evaluation.endoscopy import NCC_WINDOW
+    from depthstream.evaluation.ncc import ncc
+
+    target = batch.get(keys.IMAGE_RAW, batch[keys.IMAGE]).float()
+    return ncc(target, outputs["warped"].float(), outputs["warped_valid"], window=NCC_WINDOW)
+
+
+def make_validator(objective, eval_cfg: EvalConfig, score: str = "abs_rel"):
+    """A ``validate(model, loader)`` for :func:`depthstream.training.trainer.fit`.
+
+    Over the validation set, from one forward of ``objective`` per batch: the mean
+    objective ``loss``; where the batch has ground truth, the Eigen metrics ``abs_rel``,
+    ``rmse``, ``a1`` (training-resolution GT, no crop, median scaling as configured); the
+    objective's own per-sample terms (``objective.validation_terms(batch, outputs)``, e.g.
+    the photometric reprojection error ``photometric``), averaged over samples; and, where
+    the outputs hold a frame synthesised from a context frame (the monocular objectives),
+    its NCC with the target (eq. 13, ``ncc``, higher is better).
+
+    Args:
+        objective: the training objective.
+        eval_cfg: depth bounds and median scaling of the metrics.
+        score: the metric that picks ``best.pt`` (lower is better); stored as ``validate.score``.
+    """
+    from depthstream.evaluation import MetricsAccumulator
+
+    terms_of = getattr(objective, "validation_terms", None)
 
     def validate(model: nn.Module, loader) -> dict[str, float]:
-        device = next(model.parameters()).device
         from depthstream.training.trainer import move_to_device
 
+        device = next(model.parameters()).device
         acc = MetricsAccumulator()
-        loss_sum, batches = 0.0, 0
+        loss_sum, batches, samples = 0.0, 0, 0
+        sums: dict[str, float] = {}
         for batch in loader:
             batch = move_to_device(batch, device)
             losses, outputs = objective(model, batch)
             loss_sum += float(losses["loss"])
             batches += 1
-            if outputs.get("gt") is None:
-                continue
-            for pred, gt in zip(outputs["depth"][:, 0], outputs["gt"][:, 0]):
-                valid = (gt > eval_cfg.min_depth) & (gt < eval_cfg.max_depth)
-                if int(valid.sum()) == 0:
-                    continue
-                metrics = compute_depth_metrics(
-                    pred.float().cpu().numpy(),
-                    gt.float().cpu().numpy(),
-                    min_depth=eval_cfg.min_depth,
-                    max_depth=eval_cfg.max_depth,
-                    median_scaling=eval_cfg.median_scaling,
-                )
-                acc.add(metrics, "val")
+            terms = dict(terms_of(batch, outputs)) if terms_of is not None else {}
+            if outputs.get("warped") is not None:
+                terms["ncc"] = _ncc(batch, outputs)
+            for name, values in terms.items():
+                sums[name] = sums.get(name, 0.0) + float(values.float().sum())
+            samples += int(outputs["depth"].shape[0])
+            if outputs.get("gt") is not None:
+                _depth_metrics(outputs, eval_cfg, acc)
         result = {"loss": loss_sum / max(batches, 1)}
-        summary = acc.mean()
-        result.update({k: float(v) for k, v in summary.items() if k in ("abs_rel", "rmse", "a1")})
+        result.update({k: v / max(samples, 1) for k, v in sums.items()})
+        if len(acc) > 0:  # some validation frame had ground truth
+            result.update({k: float(v) for k, v in acc.mean().items() if k in ("abs_rel", "rmse", "a1")})
         return result
 
+    validate.score = score
     return validate

@@ -6,9 +6,25 @@ the total), and the loop does the rest: optimiser and schedule, AMP, gradient cl
 DistributedDataParallel under ``torchrun``, TensorBoard, a progress bar, validation each
 epoch, and checkpoints (last + best, atomic) from which a killed run resumes exactly.
 
-Exact resumption: each epoch's sample order is a permutation drawn from ``seed + epoch``,
-and every sample's augmentation is drawn from a generator seeded by ``(seed, epoch,
-index)``, so a resumed run sees the same batches as an uninterrupted one.
+Repeatable runs: each epoch's sample order is a permutation drawn from ``seed + epoch``;
+a dataset draws every sample's augmentation from its own generator seeded by ``(seed,
+epoch, index)`` (its ``set_epoch`` is called before each epoch; the global generators are
+never reseeded per sample), so the batches do not depend on ``data.num_workers``, and a
+resumed run sees the same batches as an uninterrupted one. The DataLoader gets a generator
+of its own, so loading data never draws from the global torch generator that the loop's
+own randomness (dropout, tie-break noise) uses; that one is seeded from ``train.seed`` here
+and saved in every checkpoint. The networks' initial weights are the caller's: build them
+after :func:`~depthstream.training.checkpoint.seed_everything` (as
+:func:`depthstream.training.run.train_experiment` does).
+
+Validation: ``validate(model, loader) -> metrics`` runs after ``last.pt`` is written, so a
+failing or killed validation never costs the epoch; ``validate.score`` (when set) names
+the metric that picks ``best.pt`` (lower is better), and each ``metrics.json`` record says
+which one it was (``"score"``) and whether it improved (``"best"``).
+
+Under DDP with ``train.sync_batchnorm`` (default), BatchNorm layers of the model and of the
+objective's networks normalise over the batch of every process
+(:mod:`depthstream.training.sync_batchnorm`).
 """
 
 from __future__ import annotations
@@ -16,14 +32,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
 import torch
 import torch.distributed as dist
 from torch import Tensor, nn
@@ -37,6 +51,7 @@ from depthstream.training.checkpoint import (
     seed_everything,
     set_rng_state,
 )
+from depthstream.training.sync_batchnorm import convert_sync_batchnorm
 
 
 class NonFiniteLossError(RuntimeError):
@@ -96,26 +111,6 @@ def lr_factor(epoch: int, cfg: OptimConfig) -> float:
             return 1.0
         return cfg.lr_decay ** ((epoch - cfg.step_start) // cfg.step_size + 1)
     return 1.0
-
-
-class EpochSeededDataset(Dataset):
-    """Seeds every random generator from ``(seed, epoch, index)`` before reading a sample,
-    so augmentation does not depend on the order or the process that reads it."""
-
-    def __init__(self, dataset: Dataset, seed: int):
-        self.dataset = dataset
-        self.seed = seed
-        self.epoch = 0
-
-    def __len__(self) -> int:
-        return len(self.dataset)  # type: ignore[arg-type]
-
-    def __getitem__(self, index: int) -> Any:
-        s = (self.seed * 1_000_003 + self.epoch * 10_007 + index) % 2**31
-        random.seed(s)
-        np.random.seed(s)
-        torch.manual_seed(s)
-        return self.dataset[index]
 
 
 def epoch_order(num_samples: int, seed: int, epoch: int) -> list[int]:
@@ -199,6 +194,24 @@ class TrainerState:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
+def restore_validation(state: TrainerState, metrics_path: Path) -> TrainerState:
+    """``state`` (from ``last.pt``, written before its epoch's validation) with the validation
+    records of ``metrics.json`` merged back into its history and ``best_metric`` recomputed
+    from the records marked ``best``."""
+    if not metrics_path.is_file():
+        return state
+    try:
+        saved = {int(r["epoch"]): r for r in json.loads(metrics_path.read_text()) if "epoch" in r}
+    except (ValueError, TypeError, KeyError):
+        return state
+    for record in state.history:
+        val = saved.get(int(record.get("epoch", -1)), {})
+        record.update({k: v for k, v in val.items() if k.startswith("val_") or k in ("score", "best")})
+        if record.get("best") and record.get(record.get("score", ""), None) is not None:
+            state.best_metric = min(state.best_metric, float(record[record["score"]]))
+    return state
+
+
 def _unwrap(model: nn.Module) -> nn.Module:
     return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
 
@@ -222,8 +235,9 @@ def fit(
     ``metrics.json`` (one entry per epoch).
 
     Args:
-        validate: ``validate(model, val_loader) -> metrics``; the metric ``abs_rel`` (if
-            present, else ``loss``) picks the best checkpoint (lower is better).
+        validate: ``validate(model, val_loader) -> metrics``, run after ``last.pt`` is
+            written; the metric named by ``validate.score`` (else ``abs_rel`` if present,
+            else ``loss``) picks the best checkpoint (lower is better).
         resume: continue from ``last.pt`` in the run directory.
         panel: ``panel(batch, outputs) -> (3, H, W)`` image for TensorBoard.
         on_step: called after every step (tests use it to simulate a crash).
@@ -244,9 +258,15 @@ def fit(
     # An objective may own networks of its own (a pose net, an appearance-flow net): they
     # train with the depth net and are saved beside it under "objective".
     objective_module = objective if isinstance(objective, nn.Module) else None
-    params = list(model.parameters())
     if objective_module is not None:
         objective_module.to(device)
+    if ctx.world_size > 1 and cfg.train.sync_batchnorm:
+        model = convert_sync_batchnorm(model)
+        if objective_module is not None:
+            objective_module = convert_sync_batchnorm(objective_module)
+            objective = objective_module
+    params = list(model.parameters())
+    if objective_module is not None:
         params += list(objective_module.parameters())
     optimizer = build_optimizer(params, cfg.optim)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda e: lr_factor(e, cfg.optim))
@@ -266,7 +286,7 @@ def fit(
         scheduler.load_state_dict(ckpt["scheduler"])
         if scaler is not None and "scaler" in ckpt:
             scaler.load_state_dict(ckpt["scaler"])
-        state = TrainerState(**ckpt["trainer_state"])
+        state = restore_validation(TrainerState(**ckpt["trainer_state"]), run_dir / "metrics.json")
         set_rng_state(ckpt["rng"])
 
     if ctx.world_size > 1:
@@ -282,13 +302,12 @@ def fit(
 
         writer = SummaryWriter(str(run_dir / "tb"))
 
-    seeded = EpochSeededDataset(train_set, cfg.train.seed)
-    steps_per_epoch = len(seeded) // (cfg.train.batch_size * ctx.world_size)
+    steps_per_epoch = len(train_set) // (cfg.train.batch_size * ctx.world_size)
     if cfg.train.max_steps_per_epoch > 0:
         steps_per_epoch = min(steps_per_epoch, cfg.train.max_steps_per_epoch)
     if steps_per_epoch == 0:
         raise ValueError(
-            f"the training set has {len(seeded)} samples, fewer than one batch of "
+            f"the training set has {len(train_set)} samples, fewer than one batch of "
             f"train.batch_size={cfg.train.batch_size} per process; lower train.batch_size."
         )
 
@@ -317,23 +336,23 @@ def fit(
 
     try:
         while state.epoch < cfg.train.epochs:
-            seeded.epoch = state.epoch
             if hasattr(train_set, "set_epoch"):
                 train_set.set_epoch(state.epoch)  # augmentation draws depend on (seed, epoch, index)
             if objective_module is not None and hasattr(objective_module, "set_epoch"):
                 objective_module.set_epoch(state.epoch)  # objectives with their own optimisers follow the schedule
-            order = epoch_order(len(seeded), cfg.train.seed, state.epoch)
+            order = epoch_order(len(train_set), cfg.train.seed, state.epoch)
             per_rank = order[ctx.rank :: ctx.world_size]
             start = state.step_in_epoch * cfg.train.batch_size
             stop = steps_per_epoch * cfg.train.batch_size
             loader = DataLoader(
-                seeded,
+                train_set,
                 batch_size=cfg.train.batch_size,
                 sampler=per_rank[start:stop],
                 num_workers=cfg.data.num_workers,
                 pin_memory=device.type == "cuda",
                 drop_last=True,
                 persistent_workers=False,
+                generator=torch.Generator().manual_seed(cfg.train.seed + 7919 * state.epoch),
             )
             model.train()
             if objective_module is not None:
@@ -371,31 +390,21 @@ def fit(
                     save_last()
                 if on_step is not None:
                     on_step(state)
-            # ---- end of epoch
+            # ---- end of epoch: last.pt first, so a failing or killed validation never costs the epoch
             record = {f"train_{k}": v / max(steps_this_session, 1) for k, v in epoch_sums.items()}
             record["epoch"] = state.epoch + 1
             record["lr"] = optimizer.param_groups[0]["lr"]
             record["seconds"] = time.time() - t0
-            if val_set is not None and validate is not None and ctx.is_main:
-                val_loader = DataLoader(val_set, batch_size=cfg.eval.batch_size, shuffle=False, num_workers=cfg.data.num_workers)
-                model.eval()
-                if objective_module is not None:
-                    objective_module.eval()
-                with torch.no_grad():
-                    metrics = validate(_unwrap(model), val_loader)
-                record.update({f"val_{k}": v for k, v in metrics.items()})
-                key = "abs_rel" if "abs_rel" in metrics else "loss"
-                if writer is not None:
-                    for k, v in metrics.items():
-                        writer.add_scalar(f"val/{k}", v, state.global_step)
-                if metrics.get(key, math.inf) < state.best_metric:
-                    state.best_metric = float(metrics[key])
-                    save_checkpoint(checkpoint_payload(), best_path)
             scheduler.step()
             state.history.append(record)
             state.epoch += 1
             state.step_in_epoch = 0
             save_last()
+            if val_set is not None and validate is not None and ctx.is_main:
+                if _validate_epoch(cfg, model, objective_module, validate, val_set, record, state, writer):
+                    save_checkpoint(checkpoint_payload(), best_path)
+                # last.pt is not rewritten for the validation record: metrics.json holds it, and
+                # a resumed run reads it back (restore_validation)
             if ctx.is_main:
                 (run_dir / "metrics.json").write_text(json.dumps(state.history, indent=2))
         if ctx.is_main and not best_path.exists():
@@ -408,6 +417,37 @@ def fit(
         if writer is not None:
             writer.close()
     return run_dir
+
+
+def _validate_epoch(
+    cfg: ExperimentConfig,
+    model: nn.Module,
+    objective_module: nn.Module | None,
+    validate: Callable[[nn.Module, DataLoader], dict[str, float]],
+    val_set: Dataset,
+    record: dict[str, Any],
+    state: TrainerState,
+    writer: Any,
+) -> bool:
+    """Run ``validate`` on ``val_set``, add ``val_*``, ``score`` and ``best`` to ``record``;
+    returns whether the score improved on ``state.best_metric`` (then updated)."""
+    loader = DataLoader(val_set, batch_size=cfg.eval.batch_size, shuffle=False, num_workers=cfg.data.num_workers)
+    model.eval()
+    if objective_module is not None:
+        objective_module.eval()
+    with torch.no_grad():
+        metrics = validate(_unwrap(model), loader)
+    record.update({f"val_{k}": v for k, v in metrics.items()})
+    key = getattr(validate, "score", None) or ("abs_rel" if "abs_rel" in metrics else "loss")
+    value = float(metrics.get(key, math.nan))
+    record["score"] = f"val_{key}"
+    record["best"] = bool(value < state.best_metric)  # NaN (no score this epoch) never wins
+    if writer is not None:
+        for k, v in metrics.items():
+            writer.add_scalar(f"val/{k}", v, state.global_step)
+    if record["best"]:
+        state.best_metric = value
+    return record["best"]
 
 
 def _progress(loader: DataLoader, enabled: bool, state: TrainerState, cfg: ExperimentConfig, steps: int):

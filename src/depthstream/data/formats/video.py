@@ -84,9 +84,15 @@ class VideoLayout:
         name: the sequence name (default: the file / folder name without suffix).
     """
 
-    def __init__(self, root: str | Path, intrinsics, name: str | None = None) -> None:
+    def __init__(self, root: str | Path, intrinsics=None, name: str | None = None) -> None:
         path = Path(root)
         self.root = str(root)
+        if intrinsics is None:
+            raise DataFormatError(
+                f"the video or image folder '{root}' needs camera intrinsics at its native resolution: set "
+                "data.layout_args={intrinsics: [fx, fy, cx, cy]} (or a 3x3 matrix [[fx, 0, cx], [0, fy, cy], "
+                "[0, 0, 1]], or the path of a 3x3 text file)."
+            )
         self.K = parse_intrinsics(intrinsics)
         self.name = name or path.stem
         self._reader = None
