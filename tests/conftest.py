@@ -27,16 +27,17 @@ def _without_ground_truth(src, dst, patterns):
 
 @pytest.fixture(scope="session")
 def synth_kitti(tmp_path_factory):
-    """KITTI raw tree: 3 drives (train / val / test) of 8 frames at 128x256, LiDAR + proj_depth + stereo."""
+    """KITTI raw tree: 3 drives (train / val / test) of 6 frames at 96x192 with stereo and proj_depth
+    ground truth (no LiDAR scans: simulating them costs a minute on 2 cores)."""
     from depthstream.data.synth import synthesize
 
     root = tmp_path_factory.mktemp("synth_kitti") / "kitti"
-    return synthesize("driving", root, sequences=3, frames=8, height=128, width=256, seed=0, progress=False)
+    return synthesize("driving", root, sequences=3, frames=6, height=96, width=192, seed=0, progress=False, velodyne=False)
 
 
 @pytest.fixture(scope="session")
 def synth_kitti_no_gt(synth_kitti, tmp_path_factory):
-    """The same drives without any ground-truth depth (no velodyne_points, no proj_depth)."""
+    """The same drives without ground-truth depth (no proj_depth)."""
     return _without_ground_truth(synth_kitti, tmp_path_factory.mktemp("synth_kitti_no_gt") / "kitti",
                                  ["velodyne_points", "proj_depth"])
 

@@ -143,3 +143,132 @@ def test_reconstruct_with_ground_truth_depth_and_poses(tmp_path):
 def test_reconstruct_needs_a_model_or_ground_truth(capsys):
     assert main(["reconstruct", "--data", ".", "--gt-depth"]) == 2
     assert "checkpoint is needed" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- a user's own footage, no ground truth
+# (issue 11: self-supervised configs on a folder of frames, an MP4 and a GT-less SCARED tree)
+
+TINY = ["data.height=64", "data.width=128", "train.batch_size=2", "train.max_steps_per_epoch=1",
+        "train.progress=false", "data.num_workers=0", "eval.batch_size=4"]
+INTRINSICS = "{intrinsics: [120.0, 120.0, 96.0, 48.0]}"  # fx, fy, cx, cy of the 96x192 frames
+
+
+def _frames_folder(synth_kitti, dst):
+    import shutil
+
+    src = next(synth_kitti.glob("*/*_sync/image_02/data"))
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _records(run):
+    return json.loads((run / "metrics.json").read_text())
+
+
+def test_monocular_config_trains_resumes_evaluates_and_predicts_on_a_folder_of_frames(synth_kitti, tmp_path):
+    folder = _frames_folder(synth_kitti, tmp_path / "frames")
+    run = tmp_path / "run"
+    train = ["train", "--config", "configs/monodepth2_driving.yaml", "data.format=video", f"data.root={folder}",
+             f"data.layout_args={INTRINSICS}", f"train.out_dir={run}", *TINY]
+    run_cli(*train, "train.epochs=2")
+    run_cli(*train, "train.epochs=3", "--resume")
+    records = _records(run)
+    assert [r["epoch"] for r in records] == [1, 2, 3]
+    assert all(r["score"] == "val_photometric" and np.isfinite(r["val_photometric"]) for r in records)
+    assert all(0 < r["val_photometric"] < 1 and -1 <= r["val_ncc"] <= 1 for r in records)
+    assert "val_abs_rel" not in records[-1]
+    best = [r for r in records if r["best"]][-1]  # best.pt is the lowest photometric error so far
+    assert best["val_photometric"] == min(r["val_photometric"] for r in records)
+    out, _ = run_cli("evaluate", run / "best.pt", "--data", folder, "--format", "video", "--ncc", "--out", tmp_path / "ev")
+    assert "depth metrics skipped" in out
+    ncc = json.loads((tmp_path / "ev" / "self_supervised.json").read_text())["ncc"]
+    assert list(ncc) == ["data"] and -1 <= ncc["data"] <= 1
+    run_cli("predict", run / "best.pt", folder, "--out", tmp_path / "pred")
+    assert len(list((tmp_path / "pred").glob("*.npy"))) == len(list(folder.glob("*.png")))
+
+
+def test_monocular_config_trains_on_an_mp4(synth_kitti, tmp_path):
+    import imageio.v3 as iio
+
+    frames = sorted(_frames_folder(synth_kitti, tmp_path / "frames").glob("*.png"))
+    video = tmp_path / "drive.mp4"
+    iio.imwrite(video, np.stack([np.asarray(Image.open(p)) for p in frames]), fps=5, codec="libx264", plugin="FFMPEG")
+    run = tmp_path / "run"
+    run_cli("train", "--config", "configs/monodepth2_driving.yaml", "data.format=video", f"data.root={video}",
+            f"data.layout_args={INTRINSICS}", f"train.out_dir={run}", "train.epochs=2", *TINY)
+    assert [r["score"] for r in _records(run)] == ["val_photometric"] * 2
+    out, _ = run_cli("evaluate", run / "best.pt", "--data", video, "--format", "video", "--ncc", "--out", tmp_path / "ev")
+    assert "NCC per sequence: drive:" in out  # intrinsics taken from the run's data.layout_args
+
+
+def test_endoscopic_config_trains_resumes_evaluates_and_predicts_on_scared_without_ground_truth(synth_scared_no_gt, tmp_path):
+    run = tmp_path / "run"
+    train = ["train", "--config", "configs/endo_full.yaml", f"data.root={synth_scared_no_gt}", f"train.out_dir={run}",
+             *TINY, "data.width=64"]
+    run_cli(*train, "train.epochs=2")
+    run_cli(*train, "train.epochs=3", "--resume")
+    records = _records(run)
+    assert [r["epoch"] for r in records] == [1, 2, 3]
+    assert all(r["score"] == "val_photometric" and -1 <= r["val_ncc"] <= 1 for r in records)
+    out, _ = run_cli("evaluate", run / "best.pt", "--data", synth_scared_no_gt, "--format", "scared", "--ncc", "--pose",
+                     "--out", tmp_path / "ev")
+    extra = json.loads((tmp_path / "ev" / "self_supervised.json").read_text())
+    assert set(extra) == {"ncc", "pose"} and all(np.isfinite(v["ate_mean"]) for v in extra["pose"].values())
+    frame = next(synth_scared_no_gt.glob("dataset*/keyframe1/image_02/data/0000000002.png"))
+    run_cli("predict", run / "best.pt", frame, "--out", tmp_path / "pred")
+    assert (tmp_path / "pred" / "0000000002_depth.npy").is_file()
+
+
+# ----------------------------------------------------------------------------- bad input, before any work (issue 11)
+
+
+def _one_sentence(capsys, argv, words):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+def test_supervised_training_without_ground_truth_is_refused_before_the_first_epoch(synth_kitti, synth_kitti_no_gt, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    _one_sentence(capsys, ["train", "--config", "configs/quickstart.yaml", f"data.root={synth_kitti_no_gt}",
+                           f"train.out_dir={run}", *TINY], ["objective 'supervised'", "training split", "has none"])
+    # ground truth for training but not for validation (the val drive's proj_depth removed)
+    root = tmp_path / "kitti"
+    shutil.copytree(synth_kitti, root)
+    val_drive = (root / "splits" / "val_files.txt").read_text().split()[0].split("/")[-1]
+    shutil.rmtree(next(root.glob(f"*/{val_drive}/proj_depth")))
+    _one_sentence(capsys, ["train", "--config", "configs/quickstart.yaml", f"data.root={root}", f"train.out_dir={run}",
+                           *TINY], ["validation split", "has none", "train.val_score=loss"])
+    assert not (run / "last.pt").exists()
+
+
+def test_video_without_intrinsics_names_the_key(synth_kitti, tmp_path, capsys):
+    folder = _frames_folder(synth_kitti, tmp_path / "frames")
+    _one_sentence(capsys, ["train", "--config", "configs/monodepth2_driving.yaml", "data.format=video",
+                           f"data.root={folder}", f"train.out_dir={tmp_path / 'run'}", *TINY],
+                  ["data.layout_args={intrinsics: [fx, fy, cx, cy]}", "3x3", str(folder)])
+
+
+def test_input_too_small_for_the_output_stride_names_the_accepted_sizes(synth_kitti, tmp_path, capsys):
+    run = tmp_path / "run"
+    _one_sentence(capsys, ["train", "--config", "configs/stereo/t1_godard_os64.yaml", f"data.root={synth_kitti}",
+                           "data.depth_source=proj_depth", f"train.out_dir={run}", *TINY],
+                  ["64x128", "output stride 64", "multiples of 32 and at least 96"])
+    assert not (run / "last.pt").exists()
+
+
+def test_a_checkpoint_with_pickled_code_is_refused_by_name(tmp_path, capsys):
+    import argparse
+
+    import torch
+
+    evil = tmp_path / "evil.pt"
+    torch.save({"model": {}, "payload": argparse.Namespace(x=1)}, evil)
+    err = _one_sentence(capsys, ["predict", str(evil), "x.png"],
+                        ["contains the executable object 'argparse.Namespace'", "will not be loaded", str(evil)])
+    assert "weights_only" not in err

@@ -2,7 +2,6 @@
 BatchNorm), non-finite guard, last.pt before validation, the validation score that picks best.pt."""
 
 import json
-
 import os
 import socket
 

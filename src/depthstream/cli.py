@@ -24,7 +24,8 @@ EPILOGS = {
     "evaluate": """examples:
   depthstream evaluate runs/quickstart/best.pt --data data/kitti_synth
   depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen --depth-source velodyne --crop garg
-  depthstream evaluate runs/x/best.pt --data /data/kitti --median-scaling    # self-supervised models""",
+  depthstream evaluate runs/x/best.pt --data /data/kitti --median-scaling    # self-supervised models
+  depthstream evaluate runs/x/best.pt --data frames/ --format video --intrinsics 720,720,640,360 --ncc   # no ground truth""",
     "predict": """examples:
   depthstream predict runs/quickstart/best.pt frame.png
   depthstream predict runs/quickstart/best.pt frames/ --raw png16
@@ -80,7 +81,9 @@ def _parser() -> argparse.ArgumentParser:
     p = add("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.")
     p.add_argument("checkpoint")
     p.add_argument("--data", required=True, help="dataset root")
-    p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes"])
+    p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes", "video"])
+    p.add_argument("--intrinsics", default=None,
+                   help="--format video: fx,fy,cx,cy or a 3x3 text file (default: the training run's data.layout_args)")
     p.add_argument("--split", default="test")
     p.add_argument("--split-dir", default=None, help="folder with <split>_files.txt (default: <data>/splits)")
     p.add_argument("--depth-source", default="proj_depth", choices=["proj_depth", "velodyne", "dense"])
@@ -170,7 +173,8 @@ def _evaluate(args: argparse.Namespace) -> None:
     from depthstream.inference.predictor import DepthPredictor
 
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device=args.device, post_process=args.post_process)
-    layout = open_layout(args.format, args.data, depth_source=args.depth_source, split_dir=args.split_dir)
+    layout = open_layout(args.format, args.data, depth_source=args.depth_source, split_dir=args.split_dir,
+                         **_video_args(args))
     scared = args.format == "scared"
     cfg = EvalConfig(
         min_depth=args.min_depth,
@@ -181,6 +185,16 @@ def _evaluate(args: argparse.Namespace) -> None:
         split=args.split,
     )
     entries = layout.split(args.split)
+    out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"eval_{args.split}"
+    if entries and layout.depth(entries[0].sequence, entries[0].frame, entries[0].side) is None:
+        if not (args.ncc or args.pose):
+            raise ValueError(
+                f"the dataset at '{args.data}' has no ground-truth depth to evaluate against; "
+                "use --ncc (and --pose where it has poses) to score a self-supervised model without it."
+            )
+        print(f"no ground-truth depth in '{args.data}': depth metrics skipped")
+        _self_supervised_metrics(args, predictor, layout, entries, out)
+        return
     if predictor.output == "stereo_disparity":
         from depthstream.evaluation.stereo import evaluate_stereo
 
@@ -197,29 +211,49 @@ def _evaluate(args: argparse.Namespace) -> None:
         report = evaluate_online(streamer.step, streamer.reset, layout, sequences, cfg, frames, progress=True)
     else:
         report = evaluate_offline(predictor.predict, layout, entries, cfg, progress=True)
-    out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"eval_{args.split}"
     write_report(report, out)
     print(report.markdown())
     print(f"metrics written to {report.json_path} and {report.markdown_path}")
     if args.ncc or args.pose:
-        import json
+        _self_supervised_metrics(args, predictor, layout, entries, out)
 
-        from depthstream.evaluation.endoscopy import evaluate_ncc, evaluate_pose
-        from depthstream.inference.pose import PosePredictor
 
-        pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
-        extra: dict = {}
-        if args.ncc:
-            extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries)
-            print("NCC per sequence: " + ", ".join(f"{k}: {v:.4f}" for k, v in extra["ncc"].items()))
-        if args.pose:
-            extra["pose"] = {}
-            for sequence in sorted({e.sequence for e in entries}):
-                pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out)
-                extra["pose"][sequence] = {"ate_mean": pose.ate_mean, "ate_std": pose.ate_std, "re_mean": pose.re_mean}
-                print(f"{sequence}: ATE {pose.ate_mean:.4f} ± {pose.ate_std:.4f}, RE {pose.re_mean:.4f} rad")
-        (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))
-        print(f"NCC / pose metrics and TUM trajectories written to {out}")
+def _video_args(args: argparse.Namespace) -> dict:
+    """``intrinsics`` for ``--format video``: ``--intrinsics``, else the checkpoint's training data config."""
+    if args.format != "video":
+        return {}
+    if args.intrinsics is not None:
+        values = args.intrinsics
+        return {"intrinsics": [float(v) for v in values.split(",")] if "," in values else values}
+    from depthstream.training.checkpoint import load_checkpoint
+
+    layout_args = (load_checkpoint(args.checkpoint).get("data_config") or {}).get("layout_args") or {}
+    if "intrinsics" not in layout_args:
+        raise ValueError("--format video needs --intrinsics fx,fy,cx,cy (or a 3x3 text file) at the video's resolution.")
+    return {"intrinsics": layout_args["intrinsics"]}
+
+
+def _self_supervised_metrics(args: argparse.Namespace, predictor, layout, entries, out: Path) -> None:
+    """``--ncc`` / ``--pose``: NCC per sequence, ATE / rotation error and TUM files → ``self_supervised.json``."""
+    import json
+
+    from depthstream.evaluation.endoscopy import evaluate_ncc, evaluate_pose
+    from depthstream.inference.pose import PosePredictor
+
+    pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
+    out.mkdir(parents=True, exist_ok=True)
+    extra: dict = {}
+    if args.ncc:
+        extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries)
+        print("NCC per sequence: " + ", ".join(f"{k}: {v:.4f}" for k, v in extra["ncc"].items()))
+    if args.pose:
+        extra["pose"] = {}
+        for sequence in sorted({e.sequence for e in entries}):
+            pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out)
+            extra["pose"][sequence] = {"ate_mean": pose.ate_mean, "ate_std": pose.ate_std, "re_mean": pose.re_mean}
+            print(f"{sequence}: ATE {pose.ate_mean:.4f} ± {pose.ate_std:.4f}, RE {pose.re_mean:.4f} rad")
+    (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))
+    print(f"NCC / pose metrics and TUM trajectories written to {out}")
 
 
 def _predict(args: argparse.Namespace) -> None:

@@ -94,6 +94,7 @@ class _FrameLoader:
         self.full_res_depth = bool(full_res_depth)
         self.other_depth = bool(other_depth) and self.stereo
         self.has_depth = False
+        self.no_depth_reason = ""
         self.has_pose = False
         self._num_frames: dict[str, int] = {}
 
@@ -116,8 +117,17 @@ class _FrameLoader:
             )
 
     def probe(self, sequence: str, frame: int) -> None:
-        """Decide from the first frame whether the layout has GT depth and poses."""
-        self.has_depth = self.layout.depth(sequence, frame, "l") is not None
+        """Decide from the first frame whether the layout has GT depth and poses.
+
+        A layout whose depth folder is missing altogether (a KITTI raw download without the
+        annotated depth, SCARED keyframes without ``groundtruth/``) has no GT: ``has_depth`` is
+        False and ``no_depth_reason`` keeps the reader's sentence, so an objective that needs GT
+        can say why it has none; self-supervised objectives train without it.
+        """
+        try:
+            self.has_depth = self.layout.depth(sequence, frame, "l") is not None
+        except DataFormatError as err:
+            self.has_depth, self.no_depth_reason = False, str(err)
         self.has_pose = self.layout.pose(sequence, frame) is not None
 
     def _depth(self, sequence: str, frame: int, side: str, shape: tuple[int, int]) -> np.ndarray:

@@ -43,6 +43,11 @@ def has_ground_truth(dataset: Any) -> bool:
     return bool(getattr(getattr(dataset, "loader", None), "has_depth", False))
 
 
+def _why_none(dataset: Any) -> str:
+    reason = getattr(getattr(dataset, "loader", None), "no_depth_reason", "")
+    return f" ({reason.rstrip('.')})" if reason else ""
+
+
 def choose_validation_score(cfg: ExperimentConfig, objective: Any, train_set: Any, val_set: Any) -> str | None:
     """The validation metric that picks ``best.pt`` (``train.val_score``; ``None`` without a
     validation set), checked against the data before the first epoch.
@@ -59,7 +64,7 @@ def choose_validation_score(cfg: ExperimentConfig, objective: Any, train_set: An
     if own is None and not has_ground_truth(train_set):
         raise ConfigError(
             f"objective '{cfg.objective.name}' trains on ground-truth depth, but the training split of {where} "
-            "has none; train a self-supervised objective (objective.name=monocular, endoscopic or stereo) instead."
+            f"has none{_why_none(train_set)}; train a self-supervised objective (objective.name=monocular, endoscopic or stereo) instead."
         )
     if val_set is None:
         return None
@@ -70,7 +75,7 @@ def choose_validation_score(cfg: ExperimentConfig, objective: Any, train_set: An
     if choice is None:
         raise ConfigError(
             f"objective '{cfg.objective.name}' is validated against ground-truth depth, but the validation split "
-            f"of {where} has none; give a validation split with ground truth (data.split_dir) or "
+            f"of {where} has none{_why_none(val_set)}; give a validation split with ground truth (data.split_dir) or "
             "set train.val_score=loss."
         )
     if choice == "abs_rel" and not gt:

@@ -46,7 +46,12 @@ from torch import Tensor, nn
 from depthstream.config import ConfigError, ExperimentConfig
 from depthstream.data import sample as keys
 from depthstream.losses.photometric import photometric_error
-from depthstream.losses.stereo import disparity_to_depth, reconstruct_views, sigmoid_to_disparity, stereo_loss
+from depthstream.losses.stereo import (
+    disparity_to_depth,
+    reconstruct_views,
+    sigmoid_to_disparity,
+    stereo_loss,
+)
 
 #: ``DepthPredictor`` output type of a stereo-trained network (left disparity, width fraction).
 STEREO_OUTPUT = "stereo_disparity"
