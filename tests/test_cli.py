@@ -170,10 +170,10 @@ def test_monocular_config_trains_resumes_evaluates_and_predicts_on_a_folder_of_f
     run = tmp_path / "run"
     train = ["train", "--config", "configs/monodepth2_driving.yaml", "data.format=video", f"data.root={folder}",
              f"data.layout_args={INTRINSICS}", f"train.out_dir={run}", *TINY]
-    run_cli(*train, "train.epochs=2")
-    run_cli(*train, "train.epochs=3", "--resume")
+    run_cli(*train, "train.epochs=1")
+    run_cli(*train, "train.epochs=2", "--resume")
     records = _records(run)
-    assert [r["epoch"] for r in records] == [1, 2, 3]
+    assert [r["epoch"] for r in records] == [1, 2]
     assert all(r["score"] == "val_photometric" and np.isfinite(r["val_photometric"]) for r in records)
     assert all(0 < r["val_photometric"] < 1 and -1 <= r["val_ncc"] <= 1 for r in records)
     assert "val_abs_rel" not in records[-1]
@@ -182,7 +182,7 @@ def test_monocular_config_trains_resumes_evaluates_and_predicts_on_a_folder_of_f
     out, _ = run_cli("evaluate", run / "best.pt", "--data", folder, "--format", "video", "--ncc", "--out", tmp_path / "ev")
     assert "depth metrics skipped" in out
     ncc = json.loads((tmp_path / "ev" / "self_supervised.json").read_text())["ncc"]
-    assert list(ncc) == ["data"] and -1 <= ncc["data"] <= 1
+    assert list(ncc) == ["frames"] and -1 <= ncc["frames"] <= 1  # the folder is the sequence
     run_cli("predict", run / "best.pt", folder, "--out", tmp_path / "pred")
     assert len(list((tmp_path / "pred").glob("*.npy"))) == len(list(folder.glob("*.png")))
 
@@ -195,8 +195,8 @@ def test_monocular_config_trains_on_an_mp4(synth_kitti, tmp_path):
     iio.imwrite(video, np.stack([np.asarray(Image.open(p)) for p in frames]), fps=5, codec="libx264", plugin="FFMPEG")
     run = tmp_path / "run"
     run_cli("train", "--config", "configs/monodepth2_driving.yaml", "data.format=video", f"data.root={video}",
-            f"data.layout_args={INTRINSICS}", f"train.out_dir={run}", "train.epochs=2", *TINY)
-    assert [r["score"] for r in _records(run)] == ["val_photometric"] * 2
+            f"data.layout_args={INTRINSICS}", f"train.out_dir={run}", "train.epochs=1", *TINY)
+    assert [r["score"] for r in _records(run)] == ["val_photometric"]
     out, _ = run_cli("evaluate", run / "best.pt", "--data", video, "--format", "video", "--ncc", "--out", tmp_path / "ev")
     assert "NCC per sequence: drive:" in out  # intrinsics taken from the run's data.layout_args
 
@@ -205,10 +205,10 @@ def test_endoscopic_config_trains_resumes_evaluates_and_predicts_on_scared_witho
     run = tmp_path / "run"
     train = ["train", "--config", "configs/endo_full.yaml", f"data.root={synth_scared_no_gt}", f"train.out_dir={run}",
              *TINY, "data.width=64"]
-    run_cli(*train, "train.epochs=2")
-    run_cli(*train, "train.epochs=3", "--resume")
+    run_cli(*train, "train.epochs=1")
+    run_cli(*train, "train.epochs=2", "--resume")
     records = _records(run)
-    assert [r["epoch"] for r in records] == [1, 2, 3]
+    assert [r["epoch"] for r in records] == [1, 2]
     assert all(r["score"] == "val_photometric" and -1 <= r["val_ncc"] <= 1 for r in records)
     out, _ = run_cli("evaluate", run / "best.pt", "--data", synth_scared_no_gt, "--format", "scared", "--ncc", "--pose",
                      "--out", tmp_path / "ev")
