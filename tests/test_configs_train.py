@@ -33,6 +33,10 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 ROWS = sorted(p.relative_to(CONFIGS).as_posix() for p in CONFIGS.rglob("*.yaml") if not p.name.startswith("_"))
 STEREO_PER_TABLE = {"stereo/t1_godard_os64.yaml", "stereo/d2_os16_aspp_1-2-3-4.yaml", "stereo/d4_block1_aspp_1-6-12-18.yaml",
                     "stereo/d5_os16_rates_1-2-1-2.yaml", "stereo/t2_ours_b.yaml"}
+# rows whose best.pt is also rebuilt by DepthPredictor and run (one per family: each rebuild costs a
+# model construction, ~1 s of CPU for the ResNet-50 rows)
+REBUILT = {"quickstart.yaml", "monodepth2_driving.yaml", "endo_full.yaml", "recurrent/convgru_weights_mod3.yaml",
+           "recurrent/convlstm.yaml", *STEREO_PER_TABLE}
 SELF_SUPERVISED = [
     r for r in ROWS
     if load_config(CONFIGS / r).objective.name in ("monocular", "endoscopic") or r in STEREO_PER_TABLE
@@ -103,7 +107,7 @@ def _root(row: str, request, ground_truth: bool) -> Path:
 def test_config_trains_one_step_validates_and_checkpoints(row, request, run_dir):
     init = request.getfixturevalue("baseline_checkpoint") if load_config(CONFIGS / row).model.init_from else None
     cfg = load_config(CONFIGS / row, _tiny(row, _root(row, request, True), run_dir, init))
-    _check_run(train_experiment(cfg), "val_abs_rel", rebuild=True)
+    _check_run(train_experiment(cfg), "val_abs_rel", rebuild=row in REBUILT)
 
 
 @pytest.mark.parametrize("row", SELF_SUPERVISED)
@@ -113,5 +117,5 @@ def test_self_supervised_config_trains_without_ground_truth(row, request, run_di
 
 
 def test_every_config_is_covered():
-    assert len(ROWS) >= 45 and STEREO_PER_TABLE <= set(SELF_SUPERVISED)
+    assert len(ROWS) >= 45 and STEREO_PER_TABLE <= set(SELF_SUPERVISED) and REBUILT <= set(ROWS)
     assert {"endo_full.yaml", "monodepth2_driving.yaml"} <= set(SELF_SUPERVISED)
