@@ -26,7 +26,8 @@ EPILOGS = {
   depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen
   depthstream evaluate runs/x/best.pt --data /data/kitti --split-dir splits/eigen_benchmark --protocol eigen_benchmark
   depthstream evaluate runs/x/best.pt --data /data/kitti --gt camera-z --resize depth   # depthstream's older variant
-  depthstream evaluate runs/stereo/best.pt --data data/k/kitti_stereo2015 --format kitti_stereo2015   # + D1-all, EPE""",
+  depthstream evaluate runs/stereo/best.pt --data data/k/kitti_stereo2015 --format kitti_stereo2015   # + D1-all, EPE
+  depthstream evaluate runs/x/best.pt --data frames/ --format video --intrinsics 720,720,640,360 --ncc   # no ground truth""",
     "predict": """examples:
   depthstream predict runs/quickstart/best.pt frame.png
   depthstream predict runs/quickstart/best.pt frames/ --raw png16
@@ -93,7 +94,9 @@ def _parser() -> argparse.ArgumentParser:
     p = add("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.")
     p.add_argument("checkpoint")
     p.add_argument("--data", required=True, help="dataset root")
-    p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes"])
+    p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes", "video"])
+    p.add_argument("--intrinsics", default=None,
+                   help="--format video: fx,fy,cx,cy or a 3x3 text file (default: the training run's data.layout_args)")
     p.add_argument("--split", default="test")
     p.add_argument("--split-dir", default=None, help="folder with <split>_files.txt (default: <data>/splits)")
     p.add_argument("--protocol", default=None, choices=["eigen", "eigen_benchmark"],
@@ -245,7 +248,8 @@ def _evaluation_protocol(args: argparse.Namespace):
     protocol = PROTOCOLS[args.protocol] if kitti_raw else {"crop": "none", "gt_mask": "range" if scared else "positive"}
     depth_source = args.depth_source or protocol.get("depth_source", "proj_depth")
     lidar = {"velodyne_depth": args.gt.replace("-", "_"), "velodyne_duplicates": args.lidar_duplicates}
-    layout = open_layout(args.format, args.data, depth_source=depth_source, split_dir=args.split_dir, **(lidar if kitti_raw else {}))
+    layout = open_layout(args.format, args.data, depth_source=depth_source, split_dir=args.split_dir,
+                         **(lidar if kitti_raw else {}), **_video_args(args))
     median = args.median_scaling
     if median is None:
         median = median_scaling_default(load_checkpoint(args.checkpoint))
@@ -291,6 +295,17 @@ def _evaluate(args: argparse.Namespace) -> None:
 
     collector = FrameCollector()  # worst frames and a frame strip for the HTML report
     progress = not args.quiet
+    out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"eval_{args.split}"
+    if entries and layout.depth(entries[0].sequence, entries[0].frame, entries[0].side) is None:
+        if not (args.ncc or args.pose):
+            raise ValueError(
+                f"the dataset at '{args.data}' has no ground-truth depth to evaluate against; "
+                "use --ncc (and --pose where it has poses) to score a self-supervised model without it."
+            )
+        print(f"no ground-truth depth in '{args.data}': depth metrics skipped")
+        _self_supervised_metrics(args, predictor, layout, entries, out, progress)
+        _report_hint(out, args.report)
+        return
     if predictor.output == "stereo_disparity":
         from depthstream.evaluation.stereo import evaluate_stereo
 
@@ -312,31 +327,12 @@ def _evaluate(args: argparse.Namespace) -> None:
     stereo = predictor.output == "stereo_disparity"
     mode = "stereo" if stereo else ("online" if args.online or predictor.stateful else "offline")
     report.protocol = {**summary, "format": args.format, "split": cfg.split, "post_process": cfg.post_process, "mode": mode}
-    out = Path(args.out) if args.out else Path(args.checkpoint).parent / f"eval_{args.split}"
     write_report(report, out)
     collector.write(out)
     print(report.markdown())
     print(f"metrics written to {report.json_path} and {report.markdown_path}")
     if args.ncc or args.pose:
-        import json
-
-        from depthstream.evaluation.endoscopy import evaluate_ncc, evaluate_pose
-        from depthstream.inference.pose import PosePredictor
-
-        pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
-        extra: dict = {}
-        if args.ncc:
-            extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries, form=args.ncc_form, progress=progress)
-            extra["ncc_form"] = args.ncc_form
-            print(f"NCC ({args.ncc_form} local 9x9) per sequence: " + ", ".join(f"{k}: {v:.4f}" for k, v in extra["ncc"].items()))
-        if args.pose:
-            extra["pose"] = {}
-            for sequence in sorted({e.sequence for e in entries}):
-                pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out, protocol=args.pose_protocol, progress=progress)
-                extra["pose"][sequence] = pose.as_dict()
-                print(pose.summary())
-        (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))
-        print(f"NCC / pose metrics and TUM trajectories written to {out}")
+        _self_supervised_metrics(args, predictor, layout, entries, out, progress)
     _report_hint(out, args.report)
 
 
@@ -359,6 +355,45 @@ def _at_network_size(predict, size: tuple[int, int]):
     from depthstream.inference.predictor import resize_to_network, to_tensor_image
 
     return lambda image: predict(resize_to_network(to_tensor_image(image), size)[0])
+
+
+def _video_args(args: argparse.Namespace) -> dict:
+    """``intrinsics`` for ``--format video``: ``--intrinsics``, else the checkpoint's training data config."""
+    if args.format != "video":
+        return {}
+    if args.intrinsics is not None:
+        values = args.intrinsics
+        return {"intrinsics": [float(v) for v in values.split(",")] if "," in values else values}
+    from depthstream.training.checkpoint import load_checkpoint
+
+    layout_args = (load_checkpoint(args.checkpoint).get("data_config") or {}).get("layout_args") or {}
+    if "intrinsics" not in layout_args:
+        raise ValueError("--format video needs --intrinsics fx,fy,cx,cy (or a 3x3 text file) at the video's resolution.")
+    return {"intrinsics": layout_args["intrinsics"]}
+
+
+def _self_supervised_metrics(args: argparse.Namespace, predictor, layout, entries, out: Path, progress: bool) -> None:
+    """``--ncc`` / ``--pose``: NCC per sequence, ATE / rotation error and TUM files → ``self_supervised.json``."""
+    import json
+
+    from depthstream.evaluation.endoscopy import evaluate_ncc, evaluate_pose
+    from depthstream.inference.pose import PosePredictor
+
+    pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
+    out.mkdir(parents=True, exist_ok=True)
+    extra: dict = {}
+    if args.ncc:
+        extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries, form=args.ncc_form, progress=progress)
+        extra["ncc_form"] = args.ncc_form
+        print(f"NCC ({args.ncc_form} local 9x9) per sequence: " + ", ".join(f"{k}: {v:.4f}" for k, v in extra["ncc"].items()))
+    if args.pose:
+        extra["pose"] = {}
+        for sequence in sorted({e.sequence for e in entries}):
+            pose = evaluate_pose(pose_fn, layout, sequence, out_dir=out, protocol=args.pose_protocol, progress=progress)
+            extra["pose"][sequence] = pose.as_dict()
+            print(pose.summary())
+    (out / "self_supervised.json").write_text(json.dumps(extra, indent=2))
+    print(f"NCC / pose metrics and TUM trajectories written to {out}")
 
 
 def _predict(args: argparse.Namespace) -> None:
