@@ -193,8 +193,11 @@ def test_monocular_config_trains_resumes_evaluates_and_predicts_on_a_folder_of_f
     assert best["val_photometric"] == min(r["val_photometric"] for r in records)
     out, _ = run_cli("evaluate", run / "best.pt", "--data", folder, "--format", "video", "--ncc", "--out", tmp_path / "ev")
     assert "depth metrics skipped" in out
-    ncc = json.loads((tmp_path / "ev" / "self_supervised.json").read_text())["ncc"]
+    scores = json.loads((tmp_path / "ev" / "self_supervised.json").read_text())
+    ncc = scores["ncc"]
     assert list(ncc) == ["frames"] and -1 <= ncc["frames"] <= 1  # the folder is the sequence
+    # a video has no held-out frames: said, and recorded beside the scores
+    assert "without held-out frames" in out and scores["held_out"] is False
     run_cli("predict", run / "best.pt", folder, "--out", tmp_path / "pred")
     assert len(list((tmp_path / "pred").glob("*.npy"))) == len(list(folder.glob("*.png")))
 
@@ -210,7 +213,7 @@ def test_monocular_config_trains_on_an_mp4(synth_kitti, tmp_path):
             f"data.layout_args={INTRINSICS}", f"train.out_dir={run}", "train.epochs=1", *TINY)
     assert [r["score"] for r in _records(run)] == ["val_photometric"]
     out, _ = run_cli("evaluate", run / "best.pt", "--data", video, "--format", "video", "--ncc", "--out", tmp_path / "ev")
-    assert "NCC per sequence: drive:" in out  # intrinsics taken from the run's data.layout_args
+    assert "per sequence: drive:" in out  # intrinsics taken from the run's data.layout_args
 
 
 def test_endoscopic_config_trains_resumes_evaluates_and_predicts_on_scared_without_ground_truth(synth_scared_no_gt, tmp_path):
@@ -225,7 +228,8 @@ def test_endoscopic_config_trains_resumes_evaluates_and_predicts_on_scared_witho
     out, _ = run_cli("evaluate", run / "best.pt", "--data", synth_scared_no_gt, "--format", "scared", "--ncc", "--pose",
                      "--out", tmp_path / "ev")
     extra = json.loads((tmp_path / "ev" / "self_supervised.json").read_text())
-    assert set(extra) == {"ncc", "pose"} and all(np.isfinite(v["ate_mean"]) for v in extra["pose"].values())
+    assert {"ncc", "pose"} <= set(extra) and extra["held_out"] is True
+    assert all(np.isfinite(v["snippet_ate_mean"]) and np.isfinite(v["trajectory_ate"]) for v in extra["pose"].values())
     frame = next(synth_scared_no_gt.glob("dataset*/keyframe1/image_02/data/0000000002.png"))
     run_cli("predict", run / "best.pt", frame, "--out", tmp_path / "pred")
     assert (tmp_path / "pred" / "0000000002_depth.npy").is_file()

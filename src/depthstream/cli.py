@@ -288,9 +288,13 @@ def _evaluate(args: argparse.Namespace) -> None:
     layout, cfg, entries, summary = _evaluation_protocol(args)
     from depthstream.data.formats import held_out_note
 
-    split_note = held_out_note(layout, args.split)  # refuses a split that holds train / val frames
-    if split_note:
-        print(split_note)
+    if args.format == "video":  # one sequence, no split files: every frame is in every split
+        print(f"'{args.data}' is one video without held-out frames: its scores are measured on every frame, "
+              "including any it was trained on (not a test score).")
+    else:
+        split_note = held_out_note(layout, args.split)  # refuses a split that holds train / val frames
+        if split_note:
+            print(split_note)
     from depthstream.report import FrameCollector
 
     collector = FrameCollector()  # worst frames and a frame strip for the HTML report
@@ -310,7 +314,8 @@ def _evaluate(args: argparse.Namespace) -> None:
         from depthstream.evaluation.stereo import evaluate_stereo
 
         # each image's own focal length and baseline turn the disparity into depth
-        report = evaluate_stereo(predictor, layout, entries, cfg, post_process=args.post_process, progress=progress)
+        report = evaluate_stereo(predictor, layout, entries, cfg, post_process=args.post_process, progress=progress,
+                                on_frame=collector)
     elif args.online or predictor.stateful:
         from depthstream.inference.streaming import Streamer
 
@@ -381,7 +386,7 @@ def _self_supervised_metrics(args: argparse.Namespace, predictor, layout, entrie
 
     pose_fn = PosePredictor.from_checkpoint(args.checkpoint, device=args.device).relative_pose
     out.mkdir(parents=True, exist_ok=True)
-    extra: dict = {}
+    extra: dict = {"held_out": args.format != "video"}  # a video is scored on the frames it trained on
     if args.ncc:
         extra["ncc"] = evaluate_ncc(predictor.predict, pose_fn, layout, entries, form=args.ncc_form, progress=progress)
         extra["ncc_form"] = args.ncc_form

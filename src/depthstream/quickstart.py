@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -44,26 +45,26 @@ def run_quickstart(out: str | Path = "quickstart_out", overrides: list[str] | tu
     )
     t0 = time.time()
     if not (data_root / "splits" / "test_files.txt").is_file():
-        print(f"[1/4] rendering {QUICKSTART_DATA['sequences']} synthetic driving sequences into {data_root}")
+        print(f"[1/4] rendering {QUICKSTART_DATA['sequences']} synthetic driving sequences into {data_root}", file=sys.stderr)
         synthesize(scene="driving", out=data_root, progress=True, **QUICKSTART_DATA)
     else:
-        print(f"[1/4] reusing the synthetic driving data in {data_root}")
+        print(f"[1/4] reusing the synthetic driving data in {data_root}", file=sys.stderr)
 
-    print(f"[2/4] training the ResNet-18 baseline ({cfg.train.epochs} epochs at {cfg.data.height}x{cfg.data.width}) into {run_dir}")
+    print(f"[2/4] training the ResNet-18 baseline ({cfg.train.epochs} epochs at {cfg.data.height}x{cfg.data.width}) into {run_dir}", file=sys.stderr)
     resume = (run_dir / "last.pt").is_file()
     if resume:
-        print("      (found last.pt: resuming)")
+        print("      (found last.pt: resuming)", file=sys.stderr)
     train_experiment(cfg, resume=resume)
     best = run_dir / "best.pt"
 
-    print("[3/4] evaluating on the held-out test sequence")
+    print("[3/4] evaluating on the held-out test sequence", file=sys.stderr)
     predictor = DepthPredictor.from_checkpoint(best)
     layout = open_layout(cfg.data.format, str(data_root), depth_source=cfg.data.depth_source)
     eval_cfg = EvalConfig(max_depth=cfg.eval.max_depth, min_depth=cfg.eval.min_depth, crop=cfg.eval.crop)
     entries = layout.split("test")
     report = write_report(evaluate_offline(predictor.predict, layout, entries, eval_cfg, progress=True), out / "eval")
 
-    print("[4/4] writing a depth video of the test sequence")
+    print("[4/4] writing a depth video of the test sequence", file=sys.stderr)
     sequence = entries[0].sequence
     frames = [
         side_by_side([rgb := layout.image(sequence, i), colorize_depth(predictor.predict(rgb))])
@@ -85,4 +86,5 @@ def run_quickstart(out: str | Path = "quickstart_out", overrides: list[str] | tu
     print(f"  metrics:     {report.json_path}, {report.markdown_path}")
     print(f"  depth video: {video}")
     print(f"  preview:     {preview}")
+    print(f"  the same model under monodepth2's eigen protocol (LiDAR GT, disparity resize): depthstream evaluate {best} --data {data_root}")
     return {"run_dir": run_dir, "video": video, "metrics": report.accumulator.mean(), "preview": preview}

@@ -49,7 +49,7 @@ import torch
 from depthstream.config import EvalConfig
 from depthstream.data.formats.base import DataFormatError, SequenceLayout, SplitEntry
 from depthstream.evaluation.metrics import DisparityAccumulator, disparity_error_counts
-from depthstream.evaluation.runner import EvaluationReport, evaluate_offline
+from depthstream.evaluation.runner import EvaluationReport, FrameCallback, evaluate_offline
 from depthstream.inference.postprocess import post_process_disparity
 from depthstream.losses.stereo import disparity_to_depth
 
@@ -124,6 +124,7 @@ def evaluate_stereo(
     cfg: EvalConfig = STEREO_EVAL,
     post_process: bool | None = None,
     progress: bool = False,
+    on_frame: FrameCallback | None = None,
 ) -> EvaluationReport:
     """Eigen metrics of a stereo network's depth on ``entries`` of any layout with a stereo rig.
 
@@ -136,6 +137,8 @@ def evaluate_stereo(
         post_process: Godard's flip post-processing of every prediction; ``None``: the
             config's ``post_process`` field when it has one, else off.
         progress: show a progress bar.
+        on_frame: called with every scored image, as :func:`~depthstream.evaluation.runner.evaluate_offline`
+            calls it (the HTML report's worst frames).
 
     Returns:
         the runner's :class:`~depthstream.evaluation.runner.EvaluationReport`; on a layout with
@@ -165,7 +168,7 @@ def evaluate_stereo(
                 acc.add(disparity_error_counts(gt, disp.numpy() * image.shape[1]), sequence)
         return disparity_to_depth(disp, image.shape[1], fx, baseline).numpy()
 
-    report = evaluate_offline(predict, view, entries, cfg, progress=progress)
+    report = evaluate_offline(predict, view, entries, cfg, progress=progress, on_frame=on_frame)
     if d1 and all(acc.totals["pixels"] > 0 for acc in d1.values()):
         report.extra = {}
         for which, acc in d1.items():

@@ -7,6 +7,7 @@ to :data:`OBJECTIVES` and nothing else.
 from __future__ import annotations
 
 import importlib
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -144,7 +145,7 @@ def train_experiment(cfg: ExperimentConfig, resume: bool = False, on_step=None) 
 
         parts = cfg.model.init_parts
         copied = preload_weights(model, cfg.model.init_from, prefixes=tuple(f"{p}." for p in parts))
-        print(f"initialised {len(copied)} tensors of the {', '.join(parts)} from {cfg.model.init_from}")
+        print(f"initialised {len(copied)} tensors of the {', '.join(parts)} from {cfg.model.init_from}", file=sys.stderr)
     extra = {"input_size": [cfg.data.height, cfg.data.width], "data_config": to_dict(cfg.data)}
     return fit(
         cfg,

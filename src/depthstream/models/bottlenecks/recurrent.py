@@ -1,7 +1,7 @@
 """Recurrent bottlenecks: ConvGRU / ConvLSTM between encoder and decoder (online recurrent depth).
 
 Maslov & Makarov, "Online supervised attention-based recurrent depth estimation from
-monocular video" (the spec, ``papers/recurrent-attention-video-depth.txt``):
+monocular video" (PeerJ Computer Science 6:e317, 2020):
 
 * :class:`ConvLSTMCell` — eq. 3, the cell of Zhang et al. 2019 (no peephole terms);
 * :class:`ConvGRUCell` — eq. 4, the cell of Ballas et al. 2015;
