@@ -8,6 +8,11 @@ on the shared synthetic KITTI tree.
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import torch
 
 from depthstream.config import load_config
@@ -17,11 +22,20 @@ from depthstream.training.run import train_experiment
 
 
 def _train(root, out, seed=0, workers=0):
-    cfg = load_config("configs/monodepth2_driving.yaml", [
+    overrides = [
         f"data.root={root}", "data.height=64", "data.width=128", f"data.num_workers={workers}",
         "train.batch_size=2", "train.epochs=2", "train.max_steps_per_epoch=1", "train.progress=false",
         "train.device=cpu", f"train.seed={seed}", f"train.out_dir={out}", "eval.batch_size=4",
-    ])
+    ]
+    if workers:
+        # worker processes are forked from a fresh `depthstream train`, as a user runs it: forked
+        # from this test process they would inherit the OpenVINO runtime that earlier tests loaded,
+        # whose threads do not survive a fork (the whole process segfaults)
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "OMP_NUM_THREADS": str(torch.get_num_threads())}
+        subprocess.run([sys.executable, "-m", "depthstream.cli", "train", "--config", "configs/monodepth2_driving.yaml",
+                        "--quiet", *overrides], check=True, env=env, capture_output=True)
+        return load_checkpoint(Path(out) / "last.pt")
+    cfg = load_config("configs/monodepth2_driving.yaml", overrides)
     return load_checkpoint(train_experiment(cfg) / "last.pt")
 
 
