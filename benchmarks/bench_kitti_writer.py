@@ -26,18 +26,7 @@ import numpy as np
 from depthstream.data.synth.oxts import T_ENU_WORLD, kitti_timestamps, write_oxts
 from depthstream.data.synth.renderer import render_sequence
 from depthstream.data.synth.writers import write_kitti_raw
-
-
-def _processor() -> str:
-    """CPU model name (``/proc/cpuinfo`` on Linux, else :func:`platform.processor`)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+from depthstream.inference.speed import processor_name
 
 
 def _time(fn) -> tuple[float, float]:
@@ -66,7 +55,7 @@ def main() -> None:
             poses = T_ENU_WORLD @ np.asarray(seq.poses)
             oxts.append(_time(lambda p=poses, s=stamps: write_oxts(Path(tmp) / "o", p, s, 10.0))[0])
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    print(f"machine: {platform.platform()} | processor: {_processor()} | cores: {os.cpu_count()} "
+    print(f"machine: {platform.platform()} | processor: {processor_name()} | cores: {os.cpu_count()} "
           f"| load average: {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f}")
     print(f"\n{args.frames} frames at {args.height}x{args.width}, {args.repeats} repeats (alternating order)\n")
     print("| write_kitti_raw | ms/frame (median) | ms/frame (best) | CPU ms/frame (best) |")

@@ -29,6 +29,7 @@ import torch
 
 from depthstream.data.synth.renderer import render_model
 from depthstream.data.synth.scenes import build_scene
+from depthstream.inference.speed import processor_name
 
 CASES = [("driving", 192, 640), ("driving", 375, 1242), ("endoscopy", 256, 320)]
 
@@ -86,17 +87,6 @@ def bench(scene: str, height: int, width: int, frames: int, repeats: int, device
     }
 
 
-def _processor() -> str:
-    """CPU model name (``/proc/cpuinfo`` on Linux, else :func:`platform.processor`)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -111,7 +101,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"machine: {platform.platform()} | processor: {_processor()} | cores: {os.cpu_count()}")
+    print(f"machine: {platform.platform()} | processor: {processor_name()} | cores: {os.cpu_count()}")
     print(
         f"device: {args.device} | torch {torch.__version__} | threads: {torch.get_num_threads()} | load average at start: {load:.2f}"
     )

@@ -35,6 +35,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from depthstream.inference.speed import processor_name
+
 BYTES_PER_VOXEL = 20  # tsdf, weight and RGB as float32 (all five volumes)
 
 
@@ -45,17 +47,6 @@ def _uptime() -> str:
     except (OSError, subprocess.CalledProcessError):
         return "load average: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
-
-def _processor() -> str:
-    """CPU model name (``/proc/cpuinfo`` on Linux, else :func:`platform.processor`)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def scene(args) -> dict:
@@ -207,7 +198,7 @@ def main() -> None:
         import open3d as o3d
     except ImportError:
         o3d = None
-    print(f"machine: {platform.platform()} | processor: {_processor()} | cores: {os.cpu_count()}")
+    print(f"machine: {platform.platform()} | processor: {processor_name()} | cores: {os.cpu_count()}")
     print(
         f"torch {torch.__version__} ({torch.get_num_threads()} threads, depthstream on {args.device})"
         f" | open3d {getattr(o3d, '__version__', 'not installed')}"

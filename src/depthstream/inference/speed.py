@@ -20,6 +20,16 @@ from torch.utils.flop_counter import FlopCounterMode
 CPU_FLAGS = ("avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "avx512_fp16")
 
 
+def processor_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else :func:`platform.processor`)."""
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
 def machine_description(device: torch.device) -> str:
     """Processor name, torch threads, relevant CPU flags, load average (and GPU name)."""
     model_name = ""
