@@ -33,13 +33,6 @@ ATTENTION = {"cell": "convgru", "modification": "attention", "activation": "elu"
              "hidden_channels": [16, 32]}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 @pytest.fixture(scope="module")
 def attention_model():

@@ -22,14 +22,6 @@ from depthstream.models.registry import BOTTLENECKS, lookup
 IN_CH = [4, 6, 8]  # a tiny 3-level pyramid, deepest has 8 channels
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """One intra-op thread: tiny tensors gain nothing from two, and lose a lot on a busy 2-core box."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
 
 def _pyramid(batch: int = 2, seed: int = 0) -> list[torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
