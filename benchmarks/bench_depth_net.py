@@ -41,9 +41,10 @@ import torch
 from torch import Tensor, nn
 
 from depthstream.config import ModelConfig
+from depthstream.geometry.depth import disp_to_depth
 from depthstream.inference.speed import count_gflops, machine_description, time_ms, time_round_robin
 from depthstream.losses import supervised_depth_loss
-from depthstream.models import DepthNet, build_depth_net, cast_weights_for_autocast, disp_to_depth
+from depthstream.models import DepthNet, build_depth_net, cast_weights_for_autocast
 
 ALL_VARIANTS = ("eager", "inference_cl", "bf16_recast", "bf16", "fp16", "jit", "compile", "onnx",
                 "openvino_f32", "openvino_bf16", "default", "train")

@@ -50,6 +50,7 @@ from pathlib import Path
 import torch
 
 from depthstream.config import ExperimentConfig, load_config, to_dict
+from depthstream.core.device import select_device
 from depthstream.data.formats.base import SplitEntry
 from depthstream.data.formats.scared import ScaredLayout
 from depthstream.evaluation.baselines import (
@@ -72,7 +73,6 @@ from depthstream.inference.pose import PosePredictor
 from depthstream.inference.predictor import DepthPredictor
 from depthstream.inference.speed import machine_description
 from depthstream.training.run import train_experiment
-from depthstream.training.trainer import select_device
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -297,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     layout = open_layout("kitti_raw", str(data_root), depth_source="proj_depth")
     sizes = {split: len(layout.split(split)) for split in ("train", "val", "test")}
     test_frames = int(records[0]["metrics"]["count"]) if records else 0
-    from depthstream.training.trainer import select_device
+    from depthstream.core.device import select_device
 
     machine = machine_description(select_device(args.device)).replace("\n", "; ")
     header = "\n".join([

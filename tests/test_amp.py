@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from depthstream.config import ModelConfig
+from depthstream.geometry.depth import disp_to_depth
 from depthstream.losses import supervised_depth_loss
-from depthstream.models import build_depth_net, disp_to_depth
+from depthstream.models import build_depth_net
 from depthstream.models import depth_net as depth_net_module
 from depthstream.training.trainer import resolve_amp, train_step
 

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from depthstream.core.checkpoint import save_checkpoint
 from depthstream.inference import backends
 from depthstream.inference.backends import (
     GraphRunner,
@@ -25,7 +26,6 @@ from depthstream.inference.backends import (
 from depthstream.inference.predictor import DepthPredictor
 from depthstream.inference.streaming import Streamer, forward_clip
 from depthstream.models.depth_net import cpu_has_fast_bf16
-from depthstream.training.checkpoint import save_checkpoint
 from test_streaming import EAGER, H, W, _model
 
 pytest.importorskip("openvino")

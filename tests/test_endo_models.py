@@ -10,11 +10,13 @@ import torchvision
 
 from depthstream.config import ModelConfig
 from depthstream.geometry import euler_to_matrix, matrix_to_euler, pose_from_euler
-from depthstream.models.appearance import AppearanceNet, calibrate_brightness
+from depthstream.geometry.brightness import calibrate_brightness
+from depthstream.geometry.flow import occlusion_mask, register, splat_counts
+from depthstream.models.appearance import AppearanceNet
 from depthstream.models.bottlenecks.nonlocal_attention import SpatialAttention
 from depthstream.models.depth_net import build_depth_net
 from depthstream.models.endo_depth import EndoDecoder, EndoResNetEncoder
-from depthstream.models.flow import CorrespondenceNet, occlusion_mask, register, splat_counts
+from depthstream.models.flow import CorrespondenceNet
 from depthstream.models.pose import PoseNet, pose_matrix
 from depthstream.models.registry import BOTTLENECKS, lookup
 

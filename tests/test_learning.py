@@ -21,7 +21,7 @@ from torch import nn
 
 from depthstream.config import load_config
 from depthstream.data.synth.renderer import render_sequence
-from depthstream.models.depth_net import disp_to_depth
+from depthstream.geometry.depth import disp_to_depth
 from depthstream.models.pose import pose_matrix
 from depthstream.training.stereo import StereoObjective
 
@@ -211,7 +211,7 @@ def test_endoscopic_objective_learns_median_scaled_depth(cavity):
 
 def test_af_sfmlearner_pose_order_and_scale_learn_no_depth(cavity):
     # the defect the defaults avoid (training/monocular.py): "pairs" with 0.001
-    from depthstream.training.monocular import AF_SFMLEARNER_POSE
+    from depthstream.models.pose import AF_SFMLEARNER_POSE
 
     constant = constant_abs_rel(cavity["depth"], 150.0, median_scaling=True)
     assert _endoscopic_run(cavity, *AF_SFMLEARNER_POSE) > 0.9 * constant

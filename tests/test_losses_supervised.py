@@ -6,9 +6,10 @@ import pytest
 import torch
 
 from depthstream.config import ModelConfig
+from depthstream.geometry.depth import disp_to_depth
 from depthstream.losses import masked_berhu, masked_l1, masked_l2, supervised_depth_loss
 from depthstream.losses.smoothness import edge_aware_smoothness
-from depthstream.models import build_depth_net, disp_to_depth
+from depthstream.models import build_depth_net
 
 # 2x2 example: residuals 0.1, (invalid: gt 0, pred 50), 2.0, 1.0
 PRED = torch.tensor([[[[1.1, 50.0], [3.0, 2.0]]]], dtype=torch.float64)

@@ -11,13 +11,13 @@ import torch.nn.functional as F
 import torchvision
 
 from depthstream.config import ConfigError, ModelConfig
+from depthstream.geometry.depth import disp_to_depth
 from depthstream.models import (
     DepthDecoder,
     DepthNet,
     ResnetEncoder,
     build_depth_net,
     cast_weights_for_autocast,
-    disp_to_depth,
     imagenet_weights_path,
     optimize_for_inference,
 )

@@ -17,6 +17,7 @@ from torch import nn
 from torch.utils.data import Dataset
 
 from depthstream.config import from_dict, to_dict
+from depthstream.core.checkpoint import save_checkpoint
 from depthstream.data.formats.base import SplitEntry
 from depthstream.data.sequences import resize_image
 from depthstream.evaluation.endoscopy import evaluate_depth_scared, evaluate_ncc, evaluate_pose
@@ -31,12 +32,10 @@ from depthstream.geometry import (
 )
 from depthstream.inference.pose import PosePredictor
 from depthstream.models.depth_net import build_depth_net
-from depthstream.models.pose import PoseNet
-from depthstream.training.checkpoint import save_checkpoint
+from depthstream.models.pose import PoseNet, pose_source_target
 from depthstream.training.monocular import (
     EndoscopicObjective,
     MonocularObjective,
-    pose_source_target,
 )
 from depthstream.training.trainer import build_optimizer, fit, train_step
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from depthstream.inference.postprocess import edge_masks, post_process_disparity, predict_with_flip
+from depthstream.geometry.postprocess import edge_masks, post_process_disparity, predict_with_flip
 
 
 def monodepth_reference(disp: np.ndarray) -> np.ndarray:

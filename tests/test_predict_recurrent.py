@@ -3,9 +3,10 @@
 import numpy as np
 from PIL import Image
 
-from depthstream.inference.predictor import DepthPredictor, predict_path
+from depthstream.core.checkpoint import save_checkpoint
+from depthstream.inference.files import predict_path
+from depthstream.inference.predictor import DepthPredictor
 from depthstream.inference.streaming import Streamer
-from depthstream.training.checkpoint import save_checkpoint
 from test_streaming import _model
 
 

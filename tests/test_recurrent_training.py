@@ -29,10 +29,10 @@ import torch
 import depthstream.models.preload as preload_module
 import depthstream.training.run as run_module
 from depthstream.config import load_config
+from depthstream.core.checkpoint import load_checkpoint
 from depthstream.data.formats import open_layout
 from depthstream.data.synth import synthesize
 from depthstream.evaluation.metrics import METRIC_NAMES, compute_depth_metrics
-from depthstream.training.checkpoint import load_checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs" / "recurrent"
@@ -202,8 +202,8 @@ def lively_checkpoint(stage2, tmp_path_factory) -> Path:
     convolutions get variance-preserving init and the heads a small gain and a bias that puts
     the depth near 12 m (as tests/test_streaming.py does); everything else in the file stays.
     """
+    from depthstream.core.checkpoint import save_checkpoint
     from depthstream.models.depth_net import DepthNet
-    from depthstream.training.checkpoint import save_checkpoint
 
     payload = load_checkpoint(stage2["out"] / "best.pt")
     model = DepthNet.from_payload(payload)

@@ -270,7 +270,7 @@ def _save_screenshot(driver, path: Path) -> None:
 
 
 def test_cli_evaluate_and_reconstruct_write_their_reports(run_dir, tmp_path, capsys):
-    from depthstream.training.checkpoint import save_checkpoint
+    from depthstream.core.checkpoint import save_checkpoint
     from test_streaming import _model
 
     save_checkpoint(_model(bottleneck="identity").checkpoint_payload() | {"input_size": [64, 96]}, tmp_path / "m.pt")

@@ -70,7 +70,7 @@ def test_default_intrinsics_are_monodepth2s_kitti_ones():
 
 
 def test_cli_predict_rerun_records_what_predict_writes(tmp_path, capsys):
-    from depthstream.training.checkpoint import save_checkpoint
+    from depthstream.core.checkpoint import save_checkpoint
     from test_streaming import _model
 
     net = _model(bottleneck="identity")

@@ -16,8 +16,8 @@ from pathlib import Path
 import torch
 
 from depthstream.config import load_config
+from depthstream.core.checkpoint import load_checkpoint
 from depthstream.data.sequences import build_dataset
-from depthstream.training.checkpoint import load_checkpoint
 from depthstream.training.run import train_experiment
 
 

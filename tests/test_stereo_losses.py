@@ -6,8 +6,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from depthstream.geometry.depth import disparity_to_depth
 from depthstream.losses.stereo import (
-    disparity_to_depth,
     reconstruct_views,
     scale_pyramid,
     sigmoid_to_disparity,

@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from depthstream.config import ConfigError, load_config
+from depthstream.core.checkpoint import load_checkpoint
 from depthstream.data.formats import open_layout
 from depthstream.data.sequences import FrameDataset, entries_for_sequences
 from depthstream.data.synth.writers import write_kitti_raw, write_kitti_stereo2015
@@ -29,11 +30,11 @@ from depthstream.evaluation.stereo import (
     evaluate_kitti_stereo2015,
     flip_post_processed,
 )
-from depthstream.inference.postprocess import post_process_disparity
+from depthstream.geometry.postprocess import post_process_disparity
 from depthstream.inference.predictor import DepthPredictor
 from depthstream.models.depth_net import build_depth_net
-from depthstream.training.checkpoint import load_checkpoint
-from depthstream.training.stereo import STEREO_OUTPUT, StereoObjective, stereo_checkpoint_info
+from depthstream.models.stereo_output import STEREO_OUTPUT, stereo_checkpoint_info
+from depthstream.training.stereo import StereoObjective
 from depthstream.training.trainer import lr_factor
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "stereo"

@@ -12,7 +12,7 @@ from torch import nn
 from torch.utils.data import Dataset
 
 from depthstream.config import load_config
-from depthstream.training.checkpoint import load_checkpoint
+from depthstream.core.checkpoint import load_checkpoint
 from depthstream.training.trainer import NonFiniteLossError, fit, lr_factor
 
 

@@ -237,9 +237,9 @@ def _evaluation_protocol(args: argparse.Namespace):
     ``--protocol`` for kitti_raw (``evaluation.runner.PROTOCOLS``), no crop for the other
     formats, median scaling as the checkpoint's objective asks unless told."""
     from depthstream.config import EvalConfig
+    from depthstream.core.checkpoint import load_checkpoint
     from depthstream.data.formats import open_layout
     from depthstream.evaluation.runner import PROTOCOLS, median_scaling_default, protocol_summary
-    from depthstream.training.checkpoint import load_checkpoint
 
     kitti_raw, scared = args.format == "kitti_raw", args.format == "scared"
     if args.protocol is None:  # a proj_depth / dense source means monodepth2's benchmark split
@@ -369,7 +369,7 @@ def _video_args(args: argparse.Namespace) -> dict:
     if args.intrinsics is not None:
         values = args.intrinsics
         return {"intrinsics": [float(v) for v in values.split(",")] if "," in values else values}
-    from depthstream.training.checkpoint import load_checkpoint
+    from depthstream.core.checkpoint import load_checkpoint
 
     layout_args = (load_checkpoint(args.checkpoint).get("data_config") or {}).get("layout_args") or {}
     if "intrinsics" not in layout_args:
@@ -402,7 +402,8 @@ def _self_supervised_metrics(args: argparse.Namespace, predictor, layout, entrie
 
 
 def _predict(args: argparse.Namespace) -> None:
-    from depthstream.inference.predictor import DepthPredictor, predict_path
+    from depthstream.inference.files import predict_path
+    from depthstream.inference.predictor import DepthPredictor
 
     rerun = args.rerun or args.rerun_spawn
     if rerun:  # check the Rerun options before any model is loaded
@@ -552,8 +553,8 @@ COMMANDS = {
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     from depthstream.config import ConfigError
+    from depthstream.core.checkpoint import CheckpointError
     from depthstream.data.formats.base import DataFormatError
-    from depthstream.training.checkpoint import CheckpointError
     from depthstream.training.trainer import NonFiniteLossError
 
     return (ConfigError, DataFormatError, CheckpointError, NonFiniteLossError, FileNotFoundError, KeyError, ValueError)

@@ -8,7 +8,7 @@ post-processing for its final models (Table 2), and on dense synthetic ground tr
 
 * the network's left disparity ``d`` (a fraction of the image width, at the image's own
   resolution) becomes depth ``fx · B / (d · W)`` with the focal length ``fx`` and baseline
-  ``B`` of *that* image's calibration (:func:`depthstream.losses.stereo.disparity_to_depth`;
+  ``B`` of *that* image's calibration (:func:`depthstream.geometry.depth.disparity_to_depth`;
   monodepth's ``width_to_focal[W] · 0.54 / (d · W)``);
 * the ground truth is the layout's depth: for KITTI 2015, ``fx · B / disparity`` of
   ``disp_noc_0`` (Godard's ``load_gt_disp_kitti``) computed by
@@ -50,8 +50,8 @@ from depthstream.config import EvalConfig
 from depthstream.data.formats.base import DataFormatError, SequenceLayout, SplitEntry
 from depthstream.evaluation.metrics import DisparityAccumulator, disparity_error_counts
 from depthstream.evaluation.runner import EvaluationReport, FrameCallback, evaluate_offline
-from depthstream.inference.postprocess import post_process_disparity
-from depthstream.losses.stereo import disparity_to_depth
+from depthstream.geometry.depth import disparity_to_depth
+from depthstream.geometry.postprocess import post_process_disparity
 
 #: The protocol of the stereo benchmarks (monodepth's ``evaluate_kitti.py``): every GT pixel,
 #: the prediction clamped to 80 m, full image (no Garg crop), metric depth.
@@ -92,7 +92,7 @@ def flip_post_processed(predict_disparity: DisparityFn) -> DisparityFn:
     """Godard's flip post-processing around any ``image (H, W, 3) → disparity (H, W)`` function.
 
     Runs ``predict_disparity`` on the image and on its mirror and blends them with
-    :func:`~depthstream.inference.postprocess.post_process_disparity` (monodepth's
+    :func:`~depthstream.geometry.postprocess.post_process_disparity` (monodepth's
     ``post_process_disparity``; Godard et al. 2017, section 4).
     """
 

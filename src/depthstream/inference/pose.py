@@ -7,7 +7,7 @@ The motion module lives in ``checkpoint["objective"]`` (the objective's ``state_
 ``"pose_net.*"``) beside the resolved config (``checkpoint["config"]``) and the training
 size (``checkpoint["input_size"]``), as :func:`depthstream.training.trainer.fit` writes them.
 The pair is fed in the order its objective was trained with
-(:func:`depthstream.training.monocular.pose_source_target`), so the result is always
+(:func:`depthstream.models.pose.pose_source_target`), so the result is always
 ``T_prev_cur``: the pose of the current camera in the previous camera's frame (it maps
 current-camera points into the previous camera; chaining ``T_world_cur = T_world_prev ·
 T_prev_cur`` gives the trajectory, :func:`depthstream.evaluation.trajectory.accumulate_poses`).
@@ -24,10 +24,9 @@ import torch.nn.functional as F
 from PIL import Image
 
 from depthstream.config import ConfigError, from_dict
+from depthstream.core.checkpoint import load_checkpoint
 from depthstream.inference.predictor import to_tensor_image
-from depthstream.models.pose import PoseNet
-from depthstream.training.checkpoint import load_checkpoint
-from depthstream.training.monocular import POSE_ORDER, build_pose_net, pose_source_target
+from depthstream.models.pose import POSE_ORDER, PoseNet, build_pose_net, pose_source_target
 
 ImageLike = np.ndarray | Image.Image | torch.Tensor
 PREFIX = "pose_net."
@@ -40,12 +39,12 @@ class PosePredictor:
         pose_net: the network.
         input_size: ``(H, W)`` it was trained at; both frames are resized to it (bilinear,
             antialiased, as the datasets resize).
-        order: ``"time"`` or ``"pairs"`` (see :func:`~depthstream.training.monocular.pose_source_target`).
+        order: ``"time"`` or ``"pairs"`` (see :func:`~depthstream.models.pose.pose_source_target`).
         device: ``"auto"`` picks CUDA when available.
     """
 
     def __init__(self, pose_net: PoseNet, input_size: tuple[int, int], order: str, device: str = "auto"):
-        from depthstream.training.trainer import select_device
+        from depthstream.core.device import select_device
 
         if order not in ("time", "pairs"):
             raise ValueError(f"pose order must be 'time' or 'pairs', got {order!r}.")
@@ -58,7 +57,7 @@ class PosePredictor:
     def from_checkpoint(cls, path: str | Path, device: str = "auto") -> PosePredictor:
         """Load the motion module of a ``monocular`` or ``endoscopic`` training checkpoint.
 
-        Reads with ``weights_only=True`` (:func:`~depthstream.training.checkpoint.load_checkpoint`).
+        Reads with ``weights_only=True`` (:func:`~depthstream.core.checkpoint.load_checkpoint`).
         The encoder is rebuilt with ``pretrained="none"``: the checkpoint holds every weight.
 
         Raises:

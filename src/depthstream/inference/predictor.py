@@ -1,4 +1,5 @@
-"""Prediction on images, folders and videos from a trained checkpoint, with no config file.
+"""Prediction on images from a trained checkpoint, with no config file (folders and videos:
+:func:`depthstream.inference.files.predict_path`).
 
 >>> predictor = DepthPredictor.from_checkpoint("runs/quickstart/best.pt")   # doctest: +SKIP
 >>> depth = predictor.predict(np.asarray(PIL.Image.open("frame.png")))      # (H, W) metres
@@ -6,18 +7,16 @@
 Stereo-trained networks (``objective.name: stereo``, Godard et al. 2017) predict a left
 disparity ``d`` as a fraction of the image width instead of ``1 / (a σ + b)`` depth; the
 predictor turns it into metric depth ``fx · B / (d · W)`` with the calibration the checkpoint
-recorded from its training data (:func:`depthstream.training.stereo.stereo_checkpoint_info`)
+recorded from its training data (:func:`depthstream.models.stereo_output.stereo_checkpoint_info`)
 or the one passed to :meth:`DepthPredictor.predict` (``fx`` in pixels of the input image,
 ``baseline``). ``post_process=True`` applies Godard's flip post-processing
-(:func:`depthstream.inference.postprocess.predict_with_flip`) to the disparity, or to the
+(:func:`depthstream.geometry.postprocess.predict_with_flip`) to the disparity, or to the
 inverse depth of a depth network.
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,14 +25,11 @@ import torch
 import torch.nn.functional as F
 from PIL import Image
 
-from depthstream.inference.postprocess import predict_with_flip
-from depthstream.losses.stereo import disparity_to_depth
+from depthstream.core.checkpoint import load_checkpoint
+from depthstream.geometry.depth import disparity_to_depth
+from depthstream.geometry.postprocess import predict_with_flip
 from depthstream.models.depth_net import DepthNet
-from depthstream.training.checkpoint import load_checkpoint
-from depthstream.training.stereo import STEREO_OUTPUT, stereo_checkpoint_info
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
+from depthstream.models.stereo_output import STEREO_OUTPUT, stereo_checkpoint_info
 
 
 def to_tensor_image(image: np.ndarray | Image.Image | torch.Tensor) -> torch.Tensor:
@@ -118,8 +114,8 @@ class DepthPredictor:
         backend: str = "auto",
         fingerprint: str | None = None,
     ):
+        from depthstream.core.device import select_device
         from depthstream.inference.backends import make_runner, resolve_backend
-        from depthstream.training.trainer import select_device
 
         self.device = select_device(device)
         self.model = model.to(self.device).eval()
@@ -153,7 +149,7 @@ class DepthPredictor:
         """Load a checkpoint written by ``depthstream train`` (``best.pt`` or ``last.pt``).
 
         ``backend`` as in the class; the compiled graph is cached under the file's SHA-256.
-        A stereo checkpoint (:func:`~depthstream.training.stereo.stereo_checkpoint_info`) gives
+        A stereo checkpoint (:func:`~depthstream.models.stereo_output.stereo_checkpoint_info`) gives
         a ``"stereo_disparity"`` predictor with the checkpoint's disparity scale and calibration.
         """
         ckpt = load_checkpoint(path)
@@ -235,113 +231,3 @@ class DepthPredictor:
             out = self.runner(x, state)
         result = resize_to_image(out["depth"], original)[0, 0].float().cpu().numpy()
         return (result, out.get("state")) if return_state else result
-
-
-# ------------------------------------------------------------------------- files in, files out
-
-
-@dataclass
-class PredictionOutputs:
-    """What :func:`predict_path` wrote."""
-
-    colour: list[Path]
-    raw: list[Path]
-    video: Path | None = None
-
-
-def iter_input_frames(path: Path) -> Iterator[tuple[str, np.ndarray]]:
-    """``(name, (H, W, 3) uint8)`` for an image, every image of a folder (sorted), or a video's frames."""
-    if path.is_dir():
-        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        if not files:
-            raise FileNotFoundError(f"folder '{path}' holds no images ({', '.join(IMAGE_SUFFIXES)}).")
-        for file in files:
-            yield file.stem, _read_rgb(file)
-    elif path.suffix.lower() in VIDEO_SUFFIXES:
-        import imageio.v3 as iio
-
-        if not path.is_file():
-            raise FileNotFoundError(f"video '{path}' does not exist.")
-        try:
-            for i, frame in enumerate(iio.imiter(path, plugin="FFMPEG")):
-                yield f"{i:06d}", np.asarray(frame)[..., :3]
-        except (OSError, RuntimeError) as err:
-            raise ValueError(f"video '{path}' could not be decoded ({err}).") from None
-    elif path.suffix.lower() in IMAGE_SUFFIXES:
-        yield path.stem, _read_rgb(path)
-    else:
-        raise FileNotFoundError(f"input '{path}' is not an image, a folder of images or a video file.")
-
-
-def _read_rgb(path: Path) -> np.ndarray:
-    if not path.is_file():
-        raise FileNotFoundError(f"image '{path}' does not exist.")
-    try:
-        with Image.open(path) as img:
-            return np.asarray(img.convert("RGB"))
-    except OSError as err:
-        raise ValueError(f"image '{path}' could not be read ({err}).") from None
-
-
-def predict_path(
-    predictor: DepthPredictor,
-    source: str | Path,
-    out_dir: str | Path | None = None,
-    raw_format: str = "npy",
-    video_fps: float = 10.0,
-    progress: bool = True,
-    on_frame: Callable[[str, np.ndarray, np.ndarray], None] | None = None,
-) -> PredictionOutputs:
-    """Predict depth for an image, a folder or a video and write the results.
-
-    Writes, into ``out_dir`` (default: ``<input>_depth`` beside the input): a colour-mapped
-    PNG per frame (``<name>_depth.png``) — or, for a video, one MP4 of input beside depth —
-    and the raw metric depth per frame as ``.npy`` (float32) or 16-bit PNG (depth × 256,
-    the KITTI convention). Recurrent models stream a video or folder frame by frame
-    carrying their state. ``on_frame(name, rgb, depth)``, when given, sees every frame
-    (e.g. :class:`~depthstream.inference.rerun_stream.RerunLogger`).
-    """
-    from depthstream.viz import colorize_depth, side_by_side, write_depth_png16, write_video
-
-    if raw_format not in ("npy", "png16"):
-        raise ValueError(f"raw format must be 'npy' or 'png16', got {raw_format!r}.")
-    source = Path(source)
-    if not source.exists():
-        raise FileNotFoundError(f"input '{source}' does not exist.")
-    is_video = source.is_file() and source.suffix.lower() in VIDEO_SUFFIXES
-    out = Path(out_dir) if out_dir is not None else source.parent / f"{source.stem}_depth"
-    out.mkdir(parents=True, exist_ok=True)
-    outputs = PredictionOutputs(colour=[], raw=[])
-    frames = iter_input_frames(source)
-    if progress:
-        from tqdm.auto import tqdm
-
-        frames = tqdm(frames, desc="predict", unit="frame", leave=False)
-    step = predictor.predict
-    if predictor.stateful:
-        from depthstream.inference.streaming import Streamer
-
-        step = Streamer(predictor.model, input_size=predictor.input_size, device=predictor.device, runner=predictor.runner).step
-    video_frames: list[np.ndarray] = []
-    for name, rgb in frames:
-        depth = step(rgb)
-        if on_frame is not None:
-            on_frame(name, rgb, depth)
-        colour = colorize_depth(depth)
-        if is_video:
-            video_frames.append(side_by_side([rgb, colour]))
-        else:
-            path = out / f"{name}_depth.png"
-            Image.fromarray(colour).save(path)
-            outputs.colour.append(path)
-        if raw_format == "npy":
-            raw_path = out / f"{name}_depth.npy"
-            np.save(raw_path, depth.astype(np.float32))
-        else:
-            raw_path = out / f"{name}_depth16.png"
-            write_depth_png16(raw_path, depth)
-        outputs.raw.append(raw_path)
-    if is_video:
-        outputs.video = out / f"{source.stem}_depth.mp4"
-        write_video(video_frames, outputs.video, fps=video_fps)
-    return outputs

@@ -76,7 +76,7 @@ def auxiliary_loss(calibrated: Tensor, registered: Tensor, mask: Tensor | None =
 
     Args:
         calibrated: ``(B, 3, H, W)`` the calibrated target ``I_t + A_δ``
-            (:func:`depthstream.models.appearance.calibrate_brightness`).
+            (:func:`depthstream.geometry.brightness.calibrate_brightness`).
         registered: ``(B, 3, H, W)`` ``I_reg``, the flow-registered source (detached).
         mask: optional ``(B, 1, H, W)`` ``M(p)``.
 

@@ -29,6 +29,9 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from depthstream.geometry import warp_by_depth_pose
+from depthstream.geometry.brightness import calibrate_brightness
+from depthstream.geometry.depth import disp_to_depth
+from depthstream.geometry.flow import register
 from depthstream.losses.appearance import (
     ENDO_LAMBDAS,
     auxiliary_loss,
@@ -37,9 +40,6 @@ from depthstream.losses.appearance import (
 )
 from depthstream.losses.photometric import photometric_error
 from depthstream.losses.smoothness import edge_aware_smoothness
-from depthstream.models.appearance import calibrate_brightness
-from depthstream.models.depth_net import disp_to_depth
-from depthstream.models.flow import register
 
 
 def resize_image(image: Tensor, size: tuple[int, int]) -> Tensor:

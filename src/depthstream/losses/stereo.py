@@ -36,7 +36,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import torch
 import torch.nn.functional as F
 from torch import Tensor
 
@@ -54,39 +53,6 @@ def sigmoid_to_disparity(sigmoid: Tensor, max_disparity: float = MAX_DISPARITY) 
     monodepth's ``get_disp`` (``0.3 · sigmoid``). Any shape.
     """
     return max_disparity * sigmoid
-
-
-def disparity_to_depth(
-    disp_fraction: Tensor,
-    width: int | float,
-    fx: float | Tensor,
-    baseline: float | Tensor,
-    eps: float = 1e-8,
-) -> Tensor:
-    """Depth from a disparity given as a fraction of the image width: ``fx · B / (d · W)``.
-
-    ``d · W`` is the disparity in pixels of an image ``W`` pixels wide whose focal length is
-    ``fx`` pixels; ``B`` is the stereo baseline (depth comes in its unit). monodepth's KITTI
-    evaluation: ``0.54 · 721 / (1242 · d)``.
-
-    Args:
-        disp_fraction: ``(B, 1, H, W)`` (or any shape) disparity, fraction of the width.
-        width: the image width ``W`` in pixels that ``fx`` refers to.
-        fx: focal length in pixels: a float or a ``(B,)`` tensor (one per image).
-        baseline: baseline, a float or a ``(B,)`` tensor.
-        eps: lower bound on the pixel disparity (no division by zero).
-
-    Returns:
-        depth, same shape as ``disp_fraction``.
-    """
-    if width <= 0:
-        raise ValueError(f"width must be positive, got {width}.")
-    fx_b = torch.as_tensor(fx, dtype=disp_fraction.dtype, device=disp_fraction.device)
-    base = torch.as_tensor(baseline, dtype=disp_fraction.dtype, device=disp_fraction.device)
-    scale = fx_b * base
-    if scale.dim() == 1:  # one value per image
-        scale = scale.view(-1, *([1] * (disp_fraction.dim() - 1)))
-    return scale / (disp_fraction * width).clamp_min(eps)
 
 
 def scale_pyramid(image: Tensor, sizes: Sequence[tuple[int, int]]) -> list[Tensor]:

@@ -11,7 +11,6 @@ from depthstream.models.depth_net import (
     InferenceRunner,
     build_depth_net,
     cast_weights_for_autocast,
-    disp_to_depth,
     optimize_for_inference,
 )
 from depthstream.models.encoders import ResnetEncoder, imagenet_weights_path, resolve_pretrained
@@ -25,7 +24,6 @@ __all__ = [
     "ResnetEncoder",
     "build_depth_net",
     "cast_weights_for_autocast",
-    "disp_to_depth",
     "imagenet_weights_path",
     "optimize_for_inference",
     "resolve_pretrained",

@@ -18,31 +18,8 @@ import torch
 from torch import Tensor, nn
 
 from depthstream.config import ConfigError, ModelConfig, from_dict
+from depthstream.geometry.depth import disp_to_depth
 from depthstream.models.registry import BOTTLENECKS, DECODERS, ENCODERS, lookup
-
-
-def disp_to_depth(sigmoid: Tensor, min_depth: float, max_depth: float) -> tuple[Tensor, Tensor]:
-    """Sigmoid output → ``(scaled_disp, depth)`` with ``depth = 1 / (a σ + b)``.
-
-    ``b = 1 / max_depth`` and ``a = 1 / min_depth - 1 / max_depth`` (monodepth2
-    ``disp_to_depth``), so σ = 0 gives ``max_depth``, σ = 1 gives ``min_depth`` and depth
-    falls monotonically in between. The recurrent-attention paper's "Baseline architecture".
-
-    Args:
-        sigmoid: any shape, values in [0, 1], e.g. ``(B, 1, H, W)``.
-        min_depth, max_depth: the depth bounds, ``0 < min_depth < max_depth``.
-
-    Returns:
-        ``scaled_disp = a σ + b`` (inverse depth) and ``depth = 1 / scaled_disp``, both shaped like ``sigmoid``.
-    """
-    if not 0 < min_depth < max_depth:
-        raise ValueError(
-            f"need 0 < min_depth < max_depth, got min_depth={min_depth}, max_depth={max_depth}."
-        )
-    b = 1.0 / max_depth
-    a = 1.0 / min_depth - b
-    scaled_disp = a * sigmoid + b
-    return scaled_disp, 1.0 / scaled_disp
 
 
 class DepthNet(nn.Module):

@@ -23,7 +23,7 @@ def preload_weights(
     Raises:
         ValueError: nothing matched (the checkpoint is of another architecture), naming it.
     """
-    from depthstream.training.checkpoint import load_checkpoint
+    from depthstream.core.checkpoint import load_checkpoint
 
     source = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)["model"]
     if "model" in source and isinstance(source["model"], dict):

@@ -174,7 +174,7 @@ def _check_lengths(n_frames: int, depths, poses, timestamps) -> None:
 
 def _resolve_device(device: str | torch.device) -> torch.device:
     """``"auto"`` → CUDA when available (the trainer's rule), else the named device."""
-    from depthstream.training.trainer import select_device
+    from depthstream.core.device import select_device
 
     return select_device(device) if isinstance(device, str) else torch.device(device)
 

@@ -54,6 +54,8 @@ from torch import Tensor, nn
 from depthstream.config import ConfigError, ExperimentConfig
 from depthstream.data import sample as keys
 from depthstream.geometry import warp_by_depth_pose
+from depthstream.geometry.brightness import calibrate_brightness
+from depthstream.geometry.flow import occlusion_mask, register, upsample_flow
 from depthstream.losses.monocular import (
     correspondence_loss,
     endoscopic_loss,
@@ -62,78 +64,14 @@ from depthstream.losses.monocular import (
     warp_sources,
 )
 from depthstream.losses.photometric import photometric_error
-from depthstream.models.appearance import AppearanceNet, calibrate_brightness
-from depthstream.models.flow import CorrespondenceNet, occlusion_mask, register, upsample_flow
-from depthstream.models.pose import PoseNet
+from depthstream.models.appearance import AppearanceNet
+from depthstream.models.flow import CorrespondenceNet
+from depthstream.models.pose import POSE_ORDER, _pair_module, build_pose_net, pose_source_target
 from depthstream.training.trainer import NonFiniteLossError, build_optimizer, lr_factor
 
-#: pose-pair convention of each objective (see the module docstring)
-POSE_ORDER: dict[str, str] = {"monocular": "time", "endoscopic": "time"}
-#: factor on the pose decoder's raw outputs (monodepth2's 0.01; module docstring)
-POSE_OUTPUT_SCALE: dict[str, float] = {"monocular": 0.01, "endoscopic": 0.01}
-#: AF-SfMLearner's own pose order and output scale (the departure the module docstring explains)
-AF_SFMLEARNER_POSE: tuple[str, float] = ("pairs", 0.001)
 #: flow levels of the correspondence module (AF-SfMLearner trains every decoder level of its
 #: position net); fixed, so the Table 5 ablations (depth levels) leave it unchanged
 CORRESPONDENCE_SCALES = 5
-
-
-def pair_encoder_args(name: str) -> dict[str, Any] | None:
-    """Encoder arguments of the motion / appearance / correspondence modules.
-
-    The paper's motion encoder is the DepthNet encoder *without* the attention module
-    ("it's important to note that there is no attention module at this stage"), so
-    ``endo_resnet18`` is built with ``attention=False``; other encoders get no extra arguments.
-    """
-    return {"attention": False} if name == "endo_resnet18" else None
-
-
-def _pair_module(cls: type, cfg: ExperimentConfig, pretrained: str | None, **kwargs: Any) -> nn.Module:
-    name = cfg.objective.pose_encoder
-    weights = cfg.objective.pose_pretrained if pretrained is None else pretrained
-    try:
-        return cls(name, weights, encoder_args=pair_encoder_args(name), **kwargs)
-    except KeyError as err:
-        raise ConfigError(f"config field 'objective.pose_encoder': {err.args[0]}") from None
-    except TypeError as err:
-        raise ConfigError(
-            f"config field 'objective.pose_encoder' is {name!r}, which cannot encode a frame pair ({err})."
-        ) from None
-
-
-def build_pose_net(cfg: ExperimentConfig, pretrained: str | None = None) -> PoseNet:
-    """The motion module of ``cfg``: :class:`PoseNet` on ``objective.pose_encoder``.
-
-    Args:
-        cfg: the experiment (``objective.name`` picks :data:`POSE_OUTPUT_SCALE`).
-        pretrained: override of ``objective.pose_pretrained`` (``"none"`` when rebuilding
-            from a checkpoint, which holds every weight).
-
-    Raises:
-        ConfigError: the encoder is unknown or cannot take two frames.
-    """
-    scale = POSE_OUTPUT_SCALE.get(cfg.objective.name, POSE_OUTPUT_SCALE["monocular"])
-    return _pair_module(PoseNet, cfg, pretrained, output_scale=scale)
-
-
-def pose_source_target(pose_net: nn.Module, source: Tensor, target: Tensor, offset: int, order: str) -> Tensor:
-    """``T_source_target`` ``(B, 4, 4)`` (target-camera points into the source camera) from a pose net.
-
-    Args:
-        pose_net: a :class:`~depthstream.models.pose.PoseNet`.
-        source: ``(B, 3, H, W)`` the context frame at ``offset`` from the target.
-        target: ``(B, 3, H, W)``.
-        offset: frame offset of ``source`` (its sign orders the pair for ``"time"``).
-        order: ``"time"`` (monodepth2: earlier frame first, inverted for ``offset < 0``) or
-            ``"pairs"`` (AF-SfMLearner: always ``(source, target)``).
-    """
-    if order == "pairs":
-        return pose_net.transform(source, target)
-    if order != "time":
-        raise ValueError(f"pose order must be 'time' or 'pairs', got {order!r}.")
-    if offset < 0:
-        return pose_net.transform(source, target, invert=True)
-    return pose_net.transform(target, source)
 
 
 def _context_offsets(cfg: ExperimentConfig) -> list[int]:

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from depthstream.config import ConfigError, ExperimentConfig, to_dict
-from depthstream.training.checkpoint import seed_everything
+from depthstream.core.checkpoint import seed_everything
 from depthstream.training.supervised import depth_panel, make_validator
 from depthstream.training.trainer import fit
 

@@ -42,12 +42,12 @@ sets from every training batch. The one trainer saves an objective module's stat
 model (checkpoint key ``"objective"``), so a stereo checkpoint carries the calibration of its
 training data, and with ``config.objective`` (also always saved) everything
 :class:`~depthstream.inference.predictor.DepthPredictor` needs to turn the predicted
-disparity into metric depth without a config file (see :func:`stereo_checkpoint_info`).
+disparity into metric depth without a config file (see
+:func:`depthstream.models.stereo_output.stereo_checkpoint_info`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import torch
@@ -55,16 +55,14 @@ from torch import Tensor, nn
 
 from depthstream.config import ConfigError, ExperimentConfig
 from depthstream.data import sample as keys
+from depthstream.geometry.depth import disparity_to_depth
 from depthstream.losses.photometric import photometric_error
 from depthstream.losses.stereo import (
-    disparity_to_depth,
     reconstruct_views,
     sigmoid_to_disparity,
     stereo_loss,
 )
 
-#: ``DepthPredictor`` output type of a stereo-trained network (left disparity, width fraction).
-STEREO_OUTPUT = "stereo_disparity"
 #: ``grid_sample`` padding of the objective's warps (module docstring; monodepth: ``"zeros"``)
 STEREO_PADDING = "border"
 
@@ -195,40 +193,3 @@ class StereoObjective(nn.Module):
         left_est, right_est = reconstruct_views(outputs["disp"][0], left, right, padding_mode=self.padding_mode)
         error = photometric_error(left_est, left, self.alpha) + photometric_error(right_est, right, self.alpha)
         return {"photometric": error.mean(dim=(1, 2, 3)) / 2}
-
-
-def stereo_checkpoint_info(checkpoint: dict[str, Any]) -> dict[str, float] | None:
-    """What a checkpoint says about turning a stereo network's output into metric depth.
-
-    A checkpoint is a stereo one when it has ``"output": "stereo_disparity"`` or its saved
-    config trained ``objective.name: stereo``. The disparity scale comes from
-    ``"disparity_scale"`` or ``config.objective.disparity_scale``; the calibration from
-    ``"fx_over_width"`` / ``"baseline"`` entries or the :class:`StereoObjective` buffers saved
-    under ``"objective"``.
-
-    Returns:
-        ``None`` for a depth network, else ``{"disparity_scale": s, "fx_over_width": f | None,
-        "baseline": b | None}`` (``None`` where the checkpoint holds no calibration).
-    """
-    config = checkpoint.get("config") or {}
-    objective_cfg = config.get("objective") or {}
-    if (
-        checkpoint.get(
-            "output", STEREO_OUTPUT if objective_cfg.get("name") == "stereo" else "depth"
-        )
-        != STEREO_OUTPUT
-    ):
-        return None
-    scale = float(checkpoint.get("disparity_scale", objective_cfg.get("disparity_scale", 0.3)))
-    state = checkpoint.get("objective") or {}
-
-    def calibration(name: str) -> float | None:
-        value = checkpoint.get(name, state.get(name))
-        value = None if value is None else float(value)
-        return value if value is not None and math.isfinite(value) and value > 0 else None
-
-    return {
-        "disparity_scale": scale,
-        "fx_over_width": calibration("fx_over_width"),
-        "baseline": calibration("baseline"),
-    }

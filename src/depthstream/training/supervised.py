@@ -15,8 +15,8 @@ from torch import Tensor, nn
 
 from depthstream.config import EvalConfig, ExperimentConfig
 from depthstream.data import sample as keys
+from depthstream.geometry.depth import disp_to_depth
 from depthstream.losses.supervised import supervised_depth_loss
-from depthstream.models.depth_net import disp_to_depth
 from depthstream.models.sequence import forward_clip
 
 

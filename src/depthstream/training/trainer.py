@@ -14,7 +14,7 @@ resumed run sees the same batches as an uninterrupted one. The DataLoader gets a
 of its own, so loading data never draws from the global torch generator that the loop's
 own randomness (dropout, tie-break noise) uses; that one is seeded from ``train.seed`` here
 and saved in every checkpoint. The networks' initial weights are the caller's: build them
-after :func:`~depthstream.training.checkpoint.seed_everything` (as
+after :func:`~depthstream.core.checkpoint.seed_everything` (as
 :func:`depthstream.training.run.train_experiment` does).
 
 Validation: ``validate(model, loader) -> metrics`` runs after ``last.pt`` is written, so a
@@ -44,13 +44,14 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
 from depthstream.config import ExperimentConfig, OptimConfig, save_config, to_dict
-from depthstream.training.checkpoint import (
+from depthstream.core.checkpoint import (
     load_checkpoint,
     rng_state,
     save_checkpoint,
     seed_everything,
     set_rng_state,
 )
+from depthstream.core.device import select_device
 from depthstream.training.sync_batchnorm import convert_sync_batchnorm
 
 
@@ -65,13 +66,6 @@ class Objective(Protocol):
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def select_device(name: str = "auto") -> torch.device:
-    """``auto`` → CUDA when available, else CPU; otherwise the named device."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 def move_to_device(batch: Any, device: torch.device) -> Any:
