@@ -22,6 +22,7 @@ test: $(BIN)/depthstream
 
 lint: $(BIN)/depthstream
 	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/lint-imports --no-cache
 
 clean-venv:
 	rm -rf $(VENV)
