@@ -45,10 +45,11 @@ renderer's data (issue 17), for two reasons found by overfitting one sequence:
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import torch
-import torch.distributed as dist
 from torch import Tensor, nn
 
 from depthstream.config import ConfigError, ExperimentConfig
@@ -65,7 +66,13 @@ from depthstream.losses.photometric import photometric_error
 from depthstream.models.appearance import AppearanceNet, calibrate_brightness
 from depthstream.models.flow import CorrespondenceNet, occlusion_mask, register, upsample_flow
 from depthstream.models.pose import PoseNet
-from depthstream.training.trainer import NonFiniteLossError, build_optimizer, lr_factor
+from depthstream.training.trainer import (
+    Stage,
+    build_optimizer,
+    lr_factor,
+    run_stage,
+    set_stage_epoch,
+)
 
 #: pose-pair convention of each objective (see the module docstring)
 POSE_ORDER: dict[str, str] = {"monocular": "time", "endoscopic": "time"}
@@ -261,11 +268,11 @@ class EndoscopicObjective(nn.Module):
     ``objective.pose_encoder`` with ``objective.pose_pretrained`` (AF-SfMLearner builds the
     same ResNet encoder for each; the paper: "a structure similar to the depth network").
 
-    **Stage 1** (:meth:`correspondence_step`, run inside ``forward`` whenever the module is
-    in training mode): the correspondence net is trained alone with
-    :func:`~depthstream.losses.monocular.correspondence_loss` and its own Adam optimiser
-    (``optim.lr``, ``betas``, ``eps``, ``weight_decay``, the lr following the trainer's
-    schedule via :meth:`set_epoch`, gradients clipped at ``optim.grad_clip``). As in
+    **Stage 1** (declared by :meth:`stages`, run by the trainer before stage 2 in every
+    training step; :meth:`correspondence_step` runs it alone): the correspondence net is
+    trained alone with :func:`~depthstream.losses.monocular.correspondence_loss` and its own
+    Adam optimiser (``optim.lr``, ``betas``, ``eps``, ``weight_decay``, the lr following the
+    trainer's schedule, gradients clipped at ``optim.grad_clip``). As in
     AF-SfMLearner's ``set_train_0`` the other modules are in eval mode here, and the
     calibrated target it registers onto comes from the appearance net without gradient
     (the finest level's ``clip(I_t + A_δ M, 0, 1)``; AF-SfMLearner pairs each flow level with
@@ -278,8 +285,9 @@ class EndoscopicObjective(nn.Module):
     grad. They remain ordinary submodule parameters, so ``state_dict`` (and so every
     checkpoint) holds the correspondence weights under ``"correspondence_net."``, and the
     flow optimiser's state rides along as the module's extra state
-    (:meth:`get_extra_state` / :meth:`set_extra_state`): a resumed run continues exactly.
-    Under DDP the flow gradients are averaged over processes by hand before the step.
+    (:meth:`get_extra_state` / :meth:`set_extra_state`): a resumed run continues exactly
+    (``best.pt`` leaves it out). Under DDP the trainer averages the flow gradients over the
+    processes by hand before the step.
 
     **Stage 2** (:meth:`depth_losses`): with the updated correspondence net in eval mode and
     without gradient (AF-SfMLearner's ``set_train``), each source is registered onto the
@@ -349,12 +357,10 @@ class EndoscopicObjective(nn.Module):
 
     def set_epoch(self, epoch: int) -> None:
         """Set the flow optimiser's lr to ``optim.lr · lr_factor(epoch)``, the trainer's schedule
-        (the paper: both stages start at 1e-4 and drop ×0.1 after 10 epochs)."""
-        if self.flow_optimizer is None:
-            return
-        lr = self.optim_cfg.lr * lr_factor(int(epoch), self.optim_cfg)
-        for group in self.flow_optimizer.param_groups:
-            group["lr"] = lr
+        (the paper: both stages start at 1e-4 and drop ×0.1 after 10 epochs); the trainer does
+        the same through :meth:`stages` at every epoch start."""
+        for stage in self.stages():
+            set_stage_epoch(stage, epoch)
 
     def get_extra_state(self) -> dict[str, Any]:
         """The flow optimiser's ``state_dict`` (stored in the module's ``state_dict``)."""
@@ -395,15 +401,27 @@ class EndoscopicObjective(nn.Module):
                 for reg, mask in zip(registered, masks, strict=True)
             ]
 
-    def correspondence_step(self, batch: dict[str, Any]) -> dict[str, Tensor]:
-        """Stage 1: one optimiser step of the correspondence net alone; returns its losses.
-
-        Raises:
-            NonFiniteLossError: before the step, if the stage-1 loss is not finite.
-        """
+    def stages(self) -> list[Stage]:
+        """Stage 1 for the trainer (:class:`~depthstream.training.trainer.Stage`): the
+        correspondence net alone, with its own optimiser, schedule (the trainer's, from
+        ``optim``) and ``optim.grad_clip``; none without the correspondence module."""
         if self.correspondence_net is None or self.flow_optimizer is None:
-            return {}
-        image, target, sources_in, sources = _frames(batch, len(self.offsets))
+            return []
+        return [
+            Stage(
+                "correspondence",
+                self.correspondence_losses,
+                self.flow_optimizer,
+                mode=self._correspondence_mode,
+                lr_at=lambda epoch: self.optim_cfg.lr * lr_factor(epoch, self.optim_cfg),
+                grad_clip=self.optim_cfg.grad_clip,
+            )
+        ]
+
+    @contextmanager
+    def _correspondence_mode(self) -> Iterator[None]:
+        """Stage 1's modes (AF-SfMLearner ``set_train_0``): the correspondence net trains and
+        requires grad, the appearance net is in eval mode; both are restored afterwards."""
         net = self.correspondence_net
         appearance_mode = self.appearance_net.training if self.appearance_net is not None else False
         net.requires_grad_(True)
@@ -411,34 +429,33 @@ class EndoscopicObjective(nn.Module):
         if self.appearance_net is not None:
             self.appearance_net.eval()
         try:
-            with torch.autocast(device_type=image.device.type, enabled=False):
-                flows, registered, masks = self._register(sources_in, image, sources, with_grad=True)
-                calibrated = self._calibrated(target, registered, masks)
-                losses = correspondence_loss(
-                    target, sources, flows, calibrated, masks,
-                    smoothness_weight=self.position_smoothness, alpha=self.alpha,
-                )
-            loss = losses["loss"]
-            if not torch.isfinite(loss.detach()):
-                raise NonFiniteLossError(f"the correspondence-stage loss became {loss.item()}")
-            self.flow_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            params = [p for p in net.parameters() if p.grad is not None]
-            if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
-                world = dist.get_world_size()
-                for p in params:
-                    dist.all_reduce(p.grad)
-                    p.grad.div_(world)
-            if self.optim_cfg.grad_clip > 0:
-                nn.utils.clip_grad_norm_(params, self.optim_cfg.grad_clip)
-            self.flow_optimizer.step()
-            self.flow_optimizer.zero_grad(set_to_none=True)
+            yield
         finally:
             net.requires_grad_(False)
             net.eval()
             if self.appearance_net is not None:
                 self.appearance_net.train(appearance_mode)
-        return {f"correspondence/{k}": v.detach() for k, v in losses.items()}
+
+    def correspondence_losses(self, batch: dict[str, Any]) -> dict[str, Tensor]:
+        """Stage 1's losses (:func:`~depthstream.losses.monocular.correspondence_loss`), to be
+        computed inside :meth:`_correspondence_mode` (the trainer's :func:`run_stage` does)."""
+        image, target, sources_in, sources = _frames(batch, len(self.offsets))
+        flows, registered, masks = self._register(sources_in, image, sources, with_grad=True)
+        calibrated = self._calibrated(target, registered, masks)
+        return correspondence_loss(
+            target, sources, flows, calibrated, masks,
+            smoothness_weight=self.position_smoothness, alpha=self.alpha,
+        )
+
+    def correspondence_step(self, batch: dict[str, Any]) -> dict[str, Tensor]:
+        """Stage 1 alone: one step of the correspondence net through the trainer's
+        :func:`~depthstream.training.trainer.run_stage`; returns its losses (``"correspondence/…"``).
+
+        Raises:
+            NonFiniteLossError: before the step, if the stage-1 loss is not finite.
+        """
+        stages = self.stages()
+        return run_stage(stages[0], batch) if stages else {}
 
     def depth_losses(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
         """Stage 2: ``endoscopic_loss`` for the depth, motion and appearance modules."""
@@ -478,11 +495,9 @@ class EndoscopicObjective(nn.Module):
         return losses, outputs
 
     def forward(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
-        """Stage 1 (training mode only), then stage 2; the returned ``"loss"`` is stage 2's."""
-        stage1 = self.correspondence_step(batch) if self.training else {}
-        losses, outputs = self.depth_losses(model, batch)
-        losses.update(stage1)
-        return losses, outputs
+        """Stage 2's losses and outputs (:meth:`depth_losses`); stage 1 is the trainer's
+        (:meth:`stages`), run before this in every training step."""
+        return self.depth_losses(model, batch)
 
     def validation_terms(self, batch: dict[str, Any], outputs: dict[str, Any]) -> dict[str, Tensor]:
         """Per-sample validation scores from one forward's outputs (:func:`reprojection_score`,

@@ -6,6 +6,13 @@ the total), and the loop does the rest: optimiser and schedule, AMP, gradient cl
 DistributedDataParallel under ``torchrun``, TensorBoard, a progress bar, validation each
 epoch, and checkpoints (last + best, atomic) from which a killed run resumes exactly.
 
+The loop alone calls ``zero_grad``, ``backward`` and ``step``. An objective that trains a
+network of its own in a separate optimisation (the endoscopic paper's correspondence stage)
+declares it as a :class:`Stage` (``objective.stages()``: its losses, optimiser, schedule and
+the modes of its modules), and :func:`train_step` runs every stage before the main loss.
+:func:`fit` is a short loop over the named steps of a :class:`TrainingRun` (set-up, train
+epoch, end of epoch with ``last.pt``, validation with ``best.pt``, ``metrics.json``).
+
 Repeatable runs: each epoch's sample order is a permutation drawn from ``seed + epoch``;
 a dataset draws every sample's augmentation from its own generator seeded by ``(seed,
 epoch, index)`` (its ``set_epoch`` is called before each epoch; the global generators are
@@ -33,7 +40,8 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -59,7 +67,11 @@ class NonFiniteLossError(RuntimeError):
 
 
 class Objective(Protocol):
-    """Turns a batch into losses. ``losses["loss"]`` is what the loop minimises."""
+    """Turns a batch into losses. ``losses["loss"]`` is what the loop minimises.
+
+    An objective may also have ``stages() -> list[Stage]``: optimisation stages of its own
+    networks that the loop runs before this loss in every training step (:class:`Stage`).
+    """
 
     def __call__(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]: ...
 
@@ -163,6 +175,111 @@ def resolve_amp(amp: bool | str, device: torch.device) -> tuple[torch.dtype | No
     return None, None, False
 
 
+@dataclass
+class Stage:
+    """An optimisation stage an objective declares (``objective.stages()``); the trainer runs
+    each one, in order, before the objective's main loss in every training step.
+
+    The objective computes the stage's losses; the trainer alone calls ``zero_grad``,
+    ``backward`` and ``step`` (:func:`run_stage`). A stage runs in float32 (it has no gradient
+    scaler); under DDP the trainer averages its gradients over the processes by hand (its
+    parameters are not in any DDP wrapper).
+
+    Attributes:
+        name: prefix of the stage's losses in the step's record (``"<name>/loss"``) and in
+            the message of a non-finite loss.
+        losses: ``batch -> {"loss": scalar, ...}``, computed inside ``mode``.
+        optimizer: the stage's own optimiser (its parameters only).
+        mode: a context manager factory that puts the modules into the stage's state (which
+            trains and requires grad, which stays in eval mode) and restores them after the step.
+        lr_at: the stage's schedule, ``epoch -> learning rate`` (applied at every epoch start
+            by :func:`set_stage_epoch`); ``None`` keeps the optimiser's lr.
+        grad_clip: gradient-norm clip of the stage's step; 0 disables.
+    """
+
+    name: str
+    losses: Callable[[dict[str, Any]], dict[str, Tensor]]
+    optimizer: torch.optim.Optimizer
+    mode: Callable[[], AbstractContextManager] = nullcontext
+    lr_at: Callable[[int], float] | None = None
+    grad_clip: float = 0.0
+
+
+def objective_stages(objective: Any) -> list[Stage]:
+    """The stages ``objective`` (or the module inside its DDP wrapper) declares; ``[]`` if none."""
+    inner = objective.module if isinstance(objective, nn.parallel.DistributedDataParallel) else objective
+    declared = getattr(inner, "stages", None)
+    return list(declared()) if callable(declared) else []
+
+
+def set_stage_epoch(stage: Stage, epoch: int) -> None:
+    """Set the learning rate of ``stage``'s optimiser to its schedule's ``lr_at(epoch)``."""
+    if stage.lr_at is None:
+        return
+    lr = stage.lr_at(int(epoch))
+    for group in stage.optimizer.param_groups:
+        group["lr"] = lr
+
+
+def apply_gradients(
+    loss: Tensor,
+    optimizer: torch.optim.Optimizer,
+    scaler: torch.amp.GradScaler | None = None,
+    grad_clip: float = 0.0,
+    average_over_processes: bool = False,
+) -> None:
+    """``backward`` (scaled with ``scaler``), optional gradient averaging over the DDP
+    processes (for parameters no DDP wrapper averages), norm clipping, ``step``.
+
+    The caller zeroes the gradients first (before the forward, which then holds no old ones).
+    """
+    if scaler is not None:
+        scaler.scale(loss).backward()
+        scaler.unscale_(optimizer)
+    else:
+        loss.backward()
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    if average_over_processes and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1:
+        world = dist.get_world_size()
+        for p in params:
+            if p.grad is not None:
+                dist.all_reduce(p.grad)
+                p.grad.div_(world)
+    if grad_clip > 0:
+        nn.utils.clip_grad_norm_([p for p in params if p.grad is not None], grad_clip)
+    if scaler is not None:
+        scaler.step(optimizer)
+        scaler.update()
+    else:
+        optimizer.step()
+
+
+def _check_finite(loss: Tensor, what: str) -> None:
+    if not torch.isfinite(loss.detach()).all():
+        raise NonFiniteLossError(f"the {what} loss became {loss.item()}")
+
+
+def run_stage(stage: Stage, batch: dict[str, Any]) -> dict[str, Tensor]:
+    """One optimiser step of ``stage`` on ``batch``; returns its losses, detached, as ``"<name>/<key>"``.
+
+    Raises:
+        NonFiniteLossError: before the step, if the stage's loss is not finite.
+    """
+    with stage.mode():
+        stage.optimizer.zero_grad(set_to_none=True)
+        with torch.autocast(device_type=_device_type(stage.optimizer), enabled=False):
+            losses = stage.losses(batch)
+        _check_finite(losses["loss"], f"{stage.name}-stage")
+        apply_gradients(losses["loss"], stage.optimizer, grad_clip=stage.grad_clip, average_over_processes=True)
+        stage.optimizer.zero_grad(set_to_none=True)
+    return {f"{stage.name}/{k}": v.detach() for k, v in losses.items()}
+
+
+def _device_type(optimizer: torch.optim.Optimizer) -> str:
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    return params[0].device.type if params else "cpu"
+
+
 def train_step(
     model: nn.Module,
     objective: Objective,
@@ -171,32 +288,31 @@ def train_step(
     scaler: torch.amp.GradScaler | None = None,
     amp_dtype: torch.dtype | None = None,
     grad_clip: float = 0.0,
+    stages: Sequence[Stage] | None = None,
 ) -> tuple[dict[str, Tensor], dict[str, Any]]:
-    """One optimisation step: forward, objective, backward, clip, step.
+    """One training step: the objective's stages (:func:`run_stage`), then the main one
+    (forward, objective, backward, clip, step of ``optimizer``).
+
+    Args:
+        stages: the objective's stages; ``None`` asks the objective (:func:`objective_stages`).
+
+    Returns:
+        The main losses followed by every stage's (``"<stage>/<key>"``), detached, and the
+        objective's outputs.
 
     Raises:
-        NonFiniteLossError: before any parameter is touched, if the loss is not finite.
+        NonFiniteLossError: before the parameters of a stage are touched, if its loss is not finite.
     """
+    stage_losses: dict[str, Tensor] = {}
+    for stage in objective_stages(objective) if stages is None else stages:
+        stage_losses.update(run_stage(stage, batch))
     device_type = next(model.parameters()).device.type
     optimizer.zero_grad(set_to_none=True)
     with torch.autocast(device_type=device_type, dtype=amp_dtype or torch.bfloat16, enabled=amp_dtype is not None):
         losses, outputs = objective(model, batch)
-    loss = losses["loss"]
-    if not torch.isfinite(loss.detach()).all():
-        raise NonFiniteLossError(f"the training loss became {loss.item()}")
-    if scaler is not None:
-        scaler.scale(loss).backward()
-        scaler.unscale_(optimizer)
-    else:
-        loss.backward()
-    if grad_clip > 0:
-        nn.utils.clip_grad_norm_([p for group in optimizer.param_groups for p in group["params"]], grad_clip)
-    if scaler is not None:
-        scaler.step(optimizer)
-        scaler.update()
-    else:
-        optimizer.step()
-    return {k: v.detach() for k, v in losses.items()}, outputs
+    _check_finite(losses["loss"], "training")
+    apply_gradients(losses["loss"], optimizer, scaler, grad_clip)
+    return {**{k: v.detach() for k, v in losses.items()}, **stage_losses}, outputs
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -235,6 +351,13 @@ def _unwrap(model: nn.Module) -> nn.Module:
     return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
 
 
+def inference_state(module: nn.Module) -> dict[str, Any]:
+    """``module.state_dict()`` without its modules' extra state, where objectives keep their
+    stages' optimiser state (:class:`~depthstream.training.monocular.EndoscopicObjective`):
+    what ``best.pt`` stores of an objective."""
+    return {k: v for k, v in module.state_dict().items() if not k.endswith("_extra_state")}
+
+
 def fit(
     cfg: ExperimentConfig,
     model: nn.Module,
@@ -250,7 +373,9 @@ def fit(
     """Train ``model`` with ``objective``; returns the run directory.
 
     The run directory (``cfg.train.out_dir``) holds ``config.yaml`` (the resolved config),
-    ``last.pt`` and ``best.pt`` checkpoints, TensorBoard logs under ``tb/`` and
+    ``last.pt`` (everything a resumed run needs: weights, optimiser, schedule, scaler and RNG
+    states) and ``best.pt`` (for inference: weights, config, trainer state with the epoch and
+    metrics; no optimiser, schedule or RNG state), TensorBoard logs under ``tb/`` and
     ``metrics.json`` (one entry per epoch).
 
     Args:
@@ -262,180 +387,282 @@ def fit(
         on_step: called after every step (tests use it to simulate a crash).
         extra_checkpoint: more entries stored in every checkpoint (e.g. the input size).
     """
-    ctx = init_distributed(cfg.train.device)
-    device = select_device(cfg.train.device)
-    if device.type == "cuda" and ctx.world_size > 1:
-        device = torch.device("cuda", ctx.local_rank)
-    run_dir = Path(cfg.train.out_dir)
-    last_path, best_path = run_dir / "last.pt", run_dir / "best.pt"
-    if ctx.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        save_config(cfg, run_dir / "config.yaml")
+    run = TrainingRun(cfg, model, objective, len(train_set), panel, on_step, extra_checkpoint)
+    try:
+        run.set_up(resume)
+        while run.state.epoch < cfg.train.epochs:
+            record = run.train_epoch(train_set)
+            run.end_epoch(record)
+            if val_set is not None and validate is not None and run.ctx.is_main:
+                run.validate(validate, val_set, record)
+            run.log_epoch()
+        run.finish()
+    finally:
+        run.close()
+    return run.run_dir
 
-    seed_everything(cfg.train.seed)
-    model.to(device)
-    # An objective may own networks of its own (a pose net, an appearance-flow net): they
-    # train with the depth net and are saved beside it under "objective".
-    objective_module = objective if isinstance(objective, nn.Module) else None
-    if objective_module is not None:
-        objective_module.to(device)
-    if ctx.world_size > 1 and cfg.train.sync_batchnorm:
-        model = convert_sync_batchnorm(model)
-        if objective_module is not None:
-            objective_module = convert_sync_batchnorm(objective_module)
-            objective = objective_module
-    params = list(model.parameters())
-    if objective_module is not None:
-        params += list(objective_module.parameters())
-    optimizer = build_optimizer(params, cfg.optim)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda e: lr_factor(e, cfg.optim))
-    amp_dtype, scaler, channels_last = resolve_amp(cfg.train.amp, device)
-    if channels_last:
-        model.to(memory_format=torch.channels_last)
-        if objective_module is not None:
-            objective_module.to(memory_format=torch.channels_last)
 
-    state = TrainerState()
-    if resume:
-        ckpt = load_checkpoint(last_path, map_location=device)
-        _unwrap(model).load_state_dict(ckpt["model"])
-        if objective_module is not None and "objective" in ckpt:
-            objective_module.load_state_dict(ckpt["objective"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        scheduler.load_state_dict(ckpt["scheduler"])
-        if scaler is not None and "scaler" in ckpt:
-            scaler.load_state_dict(ckpt["scaler"])
-        state = restore_validation(TrainerState(**ckpt["trainer_state"]), run_dir / "metrics.json")
+class TrainingRun:
+    """The state of one :func:`fit`: devices, networks, optimisers, writer and progress.
+
+    :func:`fit` calls its named steps in order: :meth:`set_up`, then per epoch
+    :meth:`train_epoch`, :meth:`end_epoch` (schedule, ``last.pt``), :meth:`validate`
+    (``best.pt``) and :meth:`log_epoch` (``metrics.json``), then :meth:`finish` and :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        model: nn.Module,
+        objective: Objective,
+        num_samples: int,
+        panel: Callable[[dict[str, Any], dict[str, Any]], Tensor] | None = None,
+        on_step: Callable[[TrainerState], None] | None = None,
+        extra_checkpoint: dict[str, Any] | None = None,
+    ) -> None:
+        self.cfg, self.model, self.objective = cfg, model, objective
+        self.panel, self.on_step, self.extra_checkpoint = panel, on_step, extra_checkpoint or {}
+        self.ctx = init_distributed(cfg.train.device)
+        self.device = select_device(cfg.train.device)
+        if self.device.type == "cuda" and self.ctx.world_size > 1:
+            self.device = torch.device("cuda", self.ctx.local_rank)
+        self.run_dir = Path(cfg.train.out_dir)
+        self.last_path, self.best_path = self.run_dir / "last.pt", self.run_dir / "best.pt"
+        self.steps_per_epoch = _steps_per_epoch(num_samples, cfg, self.ctx.world_size)
+        # An objective may own networks of its own (a pose net, an appearance-flow net): they
+        # train with the depth net and are saved beside it under "objective".
+        self.objective_module = objective if isinstance(objective, nn.Module) else None
+        self.state = TrainerState()
+        self.writer: Any = None
+
+    # ------------------------------------------------------------------ set-up
+
+    def set_up(self, resume: bool) -> None:
+        """Run folder and config, seeds, devices, optimisers and schedules, AMP, the resumed
+        state of ``last.pt``, DDP wrappers and the TensorBoard writer."""
+        cfg, ctx = self.cfg, self.ctx
+        if ctx.is_main:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            save_config(cfg, self.run_dir / "config.yaml")
+        seed_everything(cfg.train.seed)
+        self._place_networks()
+        params = list(self.model.parameters())
+        if self.objective_module is not None:
+            params += list(self.objective_module.parameters())
+        self.optimizer = build_optimizer(params, cfg.optim)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda e: lr_factor(e, cfg.optim))
+        self.stages = objective_stages(self.objective)
+        self.amp_dtype, self.scaler, channels_last = resolve_amp(cfg.train.amp, self.device)
+        if channels_last:
+            self.model.to(memory_format=torch.channels_last)
+            if self.objective_module is not None:
+                self.objective_module.to(memory_format=torch.channels_last)
+        if resume:
+            self._resume()
+        if ctx.world_size > 1:
+            self._wrap_ddp()
+        if ctx.is_main:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(self.run_dir / "tb"))
+
+    def _place_networks(self) -> None:
+        """Move the model and the objective's networks to the device; SyncBatchNorm under DDP."""
+        self.model.to(self.device)
+        if self.objective_module is not None:
+            self.objective_module.to(self.device)
+        if self.ctx.world_size > 1 and self.cfg.train.sync_batchnorm:
+            self.model = convert_sync_batchnorm(self.model)
+            if self.objective_module is not None:
+                self.objective_module = convert_sync_batchnorm(self.objective_module)
+                self.objective = self.objective_module
+
+    def _resume(self) -> None:
+        """Load weights, optimiser, schedule, scaler, trainer state and RNG from ``last.pt``."""
+        ckpt = load_checkpoint(self.last_path, map_location=self.device)
+        _unwrap(self.model).load_state_dict(ckpt["model"])
+        if self.objective_module is not None and "objective" in ckpt:
+            self.objective_module.load_state_dict(ckpt["objective"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.scheduler.load_state_dict(ckpt["scheduler"])
+        if self.scaler is not None and "scaler" in ckpt:
+            self.scaler.load_state_dict(ckpt["scaler"])
+        self.state = restore_validation(TrainerState(**ckpt["trainer_state"]), self.run_dir / "metrics.json")
         set_rng_state(ckpt["rng"])
 
-    if ctx.world_size > 1:
-        ids = [device.index] if device.type == "cuda" else None
-        model = nn.parallel.DistributedDataParallel(model, device_ids=ids)
-        if objective_module is not None and any(p.requires_grad for p in objective_module.parameters()):
+    def _wrap_ddp(self) -> None:
+        ids = [self.device.index] if self.device.type == "cuda" else None
+        self.model = nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        module = self.objective_module
+        if module is not None and any(p.requires_grad for p in module.parameters()):
             # gradients of the objective's own networks are all-reduced by a second DDP wrapper
-            objective = nn.parallel.DistributedDataParallel(objective_module, device_ids=ids)
+            self.objective = nn.parallel.DistributedDataParallel(module, device_ids=ids)
 
-    writer = None
-    if ctx.is_main:
-        from torch.utils.tensorboard import SummaryWriter
+    # ------------------------------------------------------------------ one epoch
 
-        writer = SummaryWriter(str(run_dir / "tb"))
+    def train_epoch(self, train_set: Dataset) -> dict[str, Any]:
+        """The rest of the current epoch (from ``state.step_in_epoch``); returns its record
+        (mean training losses of this session's steps, epoch, lr, seconds)."""
+        cfg, state = self.cfg, self.state
+        if hasattr(train_set, "set_epoch"):
+            train_set.set_epoch(state.epoch)  # augmentation draws depend on (seed, epoch, index)
+        for stage in self.stages:
+            set_stage_epoch(stage, state.epoch)  # stages with their own optimisers follow their schedule
+        loader = self._epoch_loader(train_set)
+        self.model.train()
+        if self.objective_module is not None:
+            self.objective_module.train()
+        progress = _progress(loader, self.ctx.is_main and cfg.train.progress, state, cfg, self.steps_per_epoch)
+        sums: dict[str, float] = {}
+        steps, t0 = 0, time.time()
+        for batch in progress:
+            batch = move_to_device(batch, self.device)
+            losses, outputs = self._step(batch)
+            state.step_in_epoch += 1
+            state.global_step += 1
+            steps += 1
+            for key, value in losses.items():
+                sums[key] = sums.get(key, 0.0) + float(value)
+            if hasattr(progress, "set_postfix"):
+                progress.set_postfix(loss=f"{float(losses['loss']):.4f}")
+            self._log_step(batch, losses, outputs)
+            if cfg.train.checkpoint_every > 0 and state.global_step % cfg.train.checkpoint_every == 0:
+                self.save_last()
+            if self.on_step is not None:
+                self.on_step(state)
+        record: dict[str, Any] = {f"train_{k}": v / max(steps, 1) for k, v in sums.items()}
+        record.update(epoch=state.epoch + 1, lr=self.optimizer.param_groups[0]["lr"], seconds=time.time() - t0)
+        return record
 
-    steps_per_epoch = len(train_set) // (cfg.train.batch_size * ctx.world_size)
-    if cfg.train.max_steps_per_epoch > 0:
-        steps_per_epoch = min(steps_per_epoch, cfg.train.max_steps_per_epoch)
-    if steps_per_epoch == 0:
-        raise ValueError(
-            f"the training set has {len(train_set)} samples, fewer than one batch of "
-            f"train.batch_size={cfg.train.batch_size} per process; lower train.batch_size."
+    def _epoch_loader(self, train_set: Dataset) -> DataLoader:
+        """This process's share of the epoch's sample order, from the current step on."""
+        cfg, state, batch = self.cfg, self.state, self.cfg.train.batch_size
+        order = epoch_order(len(train_set), cfg.train.seed, state.epoch)
+        per_rank = order[self.ctx.rank :: self.ctx.world_size]
+        return DataLoader(
+            train_set,
+            batch_size=batch,
+            sampler=per_rank[state.step_in_epoch * batch : self.steps_per_epoch * batch],
+            num_workers=cfg.data.num_workers,
+            pin_memory=self.device.type == "cuda",
+            drop_last=True,
+            persistent_workers=False,
+            generator=torch.Generator().manual_seed(cfg.train.seed + 7919 * state.epoch),
         )
 
-    def checkpoint_payload() -> dict[str, Any]:
-        core = _unwrap(model)
-        payload = {
+    def _step(self, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
+        try:
+            return train_step(
+                self.model, self.objective, batch, self.optimizer, self.scaler, self.amp_dtype,
+                self.cfg.optim.grad_clip, stages=self.stages,
+            )
+        except NonFiniteLossError as err:
+            raise NonFiniteLossError(
+                f"{err} at epoch {self.state.epoch + 1}, step {self.state.step_in_epoch + 1}; training stopped "
+                f"and the last good checkpoint '{self.last_path}' is intact (try a lower optim.lr or "
+                f"train.grad_clip)."
+            ) from None
+
+    def _log_step(self, batch: dict[str, Any], losses: dict[str, Tensor], outputs: dict[str, Any]) -> None:
+        """TensorBoard scalars every ``train.log_every`` steps, the panel every ``image_every``."""
+        if self.writer is None:
+            return
+        step, train = self.state.global_step, self.cfg.train
+        if step % train.log_every == 0:
+            for key, value in losses.items():
+                self.writer.add_scalar(f"train/{key}", float(value), step)
+            self.writer.add_scalar("train/lr", self.optimizer.param_groups[0]["lr"], step)
+        if self.panel is not None and step % train.image_every == 0:
+            self.writer.add_image("train/panel", self.panel(batch, outputs), step)
+
+    # ------------------------------------------------------------------ end of epoch
+
+    def end_epoch(self, record: dict[str, Any]) -> None:
+        """Step the schedule, close the epoch in the state and write ``last.pt`` (before the
+        validation, so a failing or killed validation never costs the epoch)."""
+        self.scheduler.step()
+        self.state.history.append(record)
+        self.state.epoch += 1
+        self.state.step_in_epoch = 0
+        self.save_last()
+
+    def validate(
+        self, validate: Callable[[nn.Module, DataLoader], dict[str, float]], val_set: Dataset, record: dict[str, Any]
+    ) -> None:
+        """Score the epoch (:func:`_validate_epoch`) and write ``best.pt`` when it improved.
+
+        ``last.pt`` is not rewritten for the validation record: ``metrics.json`` holds it, and
+        a resumed run reads it back (:func:`restore_validation`)."""
+        if _validate_epoch(self.cfg, self.model, self.objective_module, validate, val_set, record, self.state, self.writer):
+            self.save_best()
+
+    def log_epoch(self) -> None:
+        """Write ``metrics.json``, the history of every epoch."""
+        if self.ctx.is_main:
+            (self.run_dir / "metrics.json").write_text(json.dumps(self.state.history, indent=2))
+
+    def finish(self) -> None:
+        """``best.pt`` for a run without validation; every DDP process leaves together."""
+        if self.ctx.is_main and not self.best_path.exists():
+            self.save_best()
+        if self.ctx.world_size > 1:
+            # a rank that exits while rank 0 still writes its checkpoints tears gloo's
+            # connections down under it (an abort at exit)
+            dist.barrier()
+
+    def close(self) -> None:
+        """Close the TensorBoard writer."""
+        if self.writer is not None:
+            self.writer.close()
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def checkpoint(self, training_state: bool = True) -> dict[str, Any]:
+        """The checkpoint payload: weights (model and objective), config, trainer state and the
+        extra entries; with ``training_state`` also optimiser, schedule, scaler and RNG states."""
+        core = _unwrap(self.model)
+        payload: dict[str, Any] = {
             "model": core.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(),
-            "trainer_state": state.__dict__.copy(),
-            "rng": rng_state(),
-            "config": to_dict(cfg),
+            "trainer_state": self.state.__dict__.copy(),
+            "config": to_dict(self.cfg),
         }
-        if objective_module is not None:
-            payload["objective"] = objective_module.state_dict()
+        if training_state:
+            payload.update(optimizer=self.optimizer.state_dict(), scheduler=self.scheduler.state_dict(), rng=rng_state())
+            if self.scaler is not None:
+                payload["scaler"] = self.scaler.state_dict()
+        if self.objective_module is not None:
+            module = self.objective_module
+            payload["objective"] = module.state_dict() if training_state else inference_state(module)
         if hasattr(core, "model_config"):
             payload["model_config"] = to_dict(core.model_config)
-        if scaler is not None:
-            payload["scaler"] = scaler.state_dict()
-        payload.update(extra_checkpoint or {})
+        payload.update(self.extra_checkpoint)
         return payload
 
-    def save_last() -> None:
-        if ctx.is_main:
-            save_checkpoint(checkpoint_payload(), last_path)
+    def save_last(self) -> None:
+        """``last.pt``: everything a resumed run needs (main process only)."""
+        if self.ctx.is_main:
+            save_checkpoint(self.checkpoint(), self.last_path)
 
-    try:
-        while state.epoch < cfg.train.epochs:
-            if hasattr(train_set, "set_epoch"):
-                train_set.set_epoch(state.epoch)  # augmentation draws depend on (seed, epoch, index)
-            if objective_module is not None and hasattr(objective_module, "set_epoch"):
-                objective_module.set_epoch(state.epoch)  # objectives with their own optimisers follow the schedule
-            order = epoch_order(len(train_set), cfg.train.seed, state.epoch)
-            per_rank = order[ctx.rank :: ctx.world_size]
-            start = state.step_in_epoch * cfg.train.batch_size
-            stop = steps_per_epoch * cfg.train.batch_size
-            loader = DataLoader(
-                train_set,
-                batch_size=cfg.train.batch_size,
-                sampler=per_rank[start:stop],
-                num_workers=cfg.data.num_workers,
-                pin_memory=device.type == "cuda",
-                drop_last=True,
-                persistent_workers=False,
-                generator=torch.Generator().manual_seed(cfg.train.seed + 7919 * state.epoch),
-            )
-            model.train()
-            if objective_module is not None:
-                objective_module.train()
-            progress = _progress(loader, ctx.is_main and cfg.train.progress, state, cfg, steps_per_epoch)
-            epoch_sums: dict[str, float] = {}
-            steps_this_session = 0
-            t0 = time.time()
-            for batch in progress:
-                batch = move_to_device(batch, device)
-                try:
-                    losses, outputs = train_step(
-                        model, objective, batch, optimizer, scaler, amp_dtype, cfg.optim.grad_clip
-                    )
-                except NonFiniteLossError as err:
-                    raise NonFiniteLossError(
-                        f"{err} at epoch {state.epoch + 1}, step {state.step_in_epoch + 1}; training stopped "
-                        f"and the last good checkpoint '{last_path}' is intact (try a lower optim.lr or "
-                        f"train.grad_clip)."
-                    ) from None
-                state.step_in_epoch += 1
-                state.global_step += 1
-                steps_this_session += 1
-                for key, value in losses.items():
-                    epoch_sums[key] = epoch_sums.get(key, 0.0) + float(value)
-                if hasattr(progress, "set_postfix"):
-                    progress.set_postfix(loss=f"{float(losses['loss']):.4f}")
-                if writer is not None and state.global_step % cfg.train.log_every == 0:
-                    for key, value in losses.items():
-                        writer.add_scalar(f"train/{key}", float(value), state.global_step)
-                    writer.add_scalar("train/lr", optimizer.param_groups[0]["lr"], state.global_step)
-                if writer is not None and panel is not None and state.global_step % cfg.train.image_every == 0:
-                    writer.add_image("train/panel", panel(batch, outputs), state.global_step)
-                if cfg.train.checkpoint_every > 0 and state.global_step % cfg.train.checkpoint_every == 0:
-                    save_last()
-                if on_step is not None:
-                    on_step(state)
-            # ---- end of epoch: last.pt first, so a failing or killed validation never costs the epoch
-            record = {f"train_{k}": v / max(steps_this_session, 1) for k, v in epoch_sums.items()}
-            record["epoch"] = state.epoch + 1
-            record["lr"] = optimizer.param_groups[0]["lr"]
-            record["seconds"] = time.time() - t0
-            scheduler.step()
-            state.history.append(record)
-            state.epoch += 1
-            state.step_in_epoch = 0
-            save_last()
-            if val_set is not None and validate is not None and ctx.is_main:
-                if _validate_epoch(cfg, model, objective_module, validate, val_set, record, state, writer):
-                    save_checkpoint(checkpoint_payload(), best_path)
-                # last.pt is not rewritten for the validation record: metrics.json holds it, and
-                # a resumed run reads it back (restore_validation)
-            if ctx.is_main:
-                (run_dir / "metrics.json").write_text(json.dumps(state.history, indent=2))
-        if ctx.is_main and not best_path.exists():
-            save_checkpoint(checkpoint_payload(), best_path)
-        if ctx.world_size > 1:
-            # every rank leaves together: a rank that exits while rank 0 still writes its
-            # checkpoints tears gloo's connections down under it (an abort at exit)
-            dist.barrier()
-    finally:
-        if writer is not None:
-            writer.close()
-    return run_dir
+    def save_best(self) -> None:
+        """``best.pt``: for inference, without optimiser, schedule or RNG state."""
+        save_checkpoint(self.checkpoint(training_state=False), self.best_path)
+
+
+def _steps_per_epoch(num_samples: int, cfg: ExperimentConfig, world_size: int) -> int:
+    """Steps of one epoch: full batches per process, at most ``train.max_steps_per_epoch``.
+
+    Raises:
+        ValueError: not one full batch per process.
+    """
+    steps = num_samples // (cfg.train.batch_size * world_size)
+    if cfg.train.max_steps_per_epoch > 0:
+        steps = min(steps, cfg.train.max_steps_per_epoch)
+    if steps == 0:
+        raise ValueError(
+            f"the training set has {num_samples} samples, fewer than one batch of "
+            f"train.batch_size={cfg.train.batch_size} per process; lower train.batch_size."
+        )
+    return steps
 
 
 def _validate_epoch(
