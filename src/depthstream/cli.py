@@ -444,7 +444,7 @@ def _rerun_logger(args: argparse.Namespace, intrinsics):
 
 
 def _reconstruct(args: argparse.Namespace) -> None:
-    from depthstream.reconstruction.pipeline import reconstruct_from_layout
+    from depthstream.reconstruction.pipeline import ReconstructionOptions, reconstruct_from_layout
 
     if (args.input is None) == (args.data is None):
         raise ValueError("give either --input (a video or a folder of frames) or --data with --sequence.")
@@ -482,7 +482,9 @@ def _reconstruct(args: argparse.Namespace) -> None:
     outputs = reconstruct_from_layout(
         layout, sequence, args.out, use_gt_depth=args.gt_depth, use_gt_pose=args.gt_pose,
         depth_fn=depth_fn, pose_fn=pose_fn, frame_range=frame_range, stride=args.stride,
-        voxel_size=args.voxel_size, max_depth=args.max_depth, device=args.device, progress=not args.quiet,
+        options=ReconstructionOptions(
+            voxel_size=args.voxel_size, max_depth=args.max_depth, device=args.device, progress=not args.quiet
+        ),
     )
     print(
         f"fused {outputs.num_frames} frames of {sequence} ({outputs.num_faces} faces, voxel {outputs.voxel_size:.4g}); "

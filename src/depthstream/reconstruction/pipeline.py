@@ -3,25 +3,27 @@ trajectory and preview files (the paper's "Point clouds for SCARED and clinical 
 step, which fuses the predicted depths and ego-motion with the TSDF of Recasens et al.,
 ref. [18], Endo-Depth-and-Motion).
 
-Steps of :func:`reconstruct_sequence`:
+Steps of :func:`reconstruct_sequence` (its settings are a :class:`ReconstructionOptions`):
 
-1. every ``stride``-th frame is kept; its depth is the depth network's (``depth_fn``) or the
-   given map (e.g. ground truth), far depth beyond ``max_depth`` is dropped;
-2. the camera-to-world poses are the given ones, re-expressed in the first kept camera
-   (``T_0⁻¹ · T_i``), or the chain of the pose network's relative poses
+1. :func:`read_frames`: every ``stride``-th frame is kept; its depth is the depth network's
+   (``depth_fn``) or the given map (e.g. ground truth), far depth beyond ``max_depth`` is
+   dropped;
+2. :func:`camera_poses`: the camera-to-world poses are the given ones, re-expressed in the
+   first kept camera (``T_0⁻¹ · T_i``), or the chain of the pose network's relative poses
    ``T_world_(i+1) = T_world_i · T_i_(i+1)``
    (:func:`~depthstream.evaluation.trajectory.accumulate_poses`, SfMLearner's convention).
    Either way **the first kept camera is the world frame**, as in Endo-Depth-and-Motion,
    whose fusion starts at the first keyframe's pose; both routes give the same files for
    the same motion, and ``render_preview``'s default view looks along that camera's axis;
-3. the voxel lattice starts at the box of the back-projected depths
+3. :func:`volume_box`: the voxel lattice starts at the box of the back-projected depths
    (:func:`~depthstream.reconstruction.tsdf.bounds_from_frames`) grown by the truncation
    distance plus one voxel; by default its longest side holds ``resolution = 192`` voxels;
 4. every kept frame is fused, on CUDA when available, by default into a
    :class:`~depthstream.reconstruction.tsdf.SparseTSDFVolume` (voxel blocks allocated only
    near the observed surfaces; ``volume="dense"`` fills the whole box with a
    :class:`~depthstream.reconstruction.tsdf.TSDFVolume` instead, same voxels, same rule),
-   and the coloured mesh is extracted with marching cubes.
+   the coloured mesh is extracted with marching cubes and :func:`write_outputs` writes the
+   files.
 
 Scale: a self-supervised monocular depth network and its pose network share one unknown
 scale. ``depth_scale`` (e.g. the median-scaling ratio of the paper's Eq. 14) multiplies
@@ -35,6 +37,7 @@ all of them first); use ``stride`` / a frame range on long videos.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -179,6 +182,78 @@ def _resolve_device(device: str | torch.device) -> torch.device:
     return select_device(device) if isinstance(device, str) else torch.device(device)
 
 
+@dataclass
+class ReconstructionOptions:
+    """Settings of :func:`reconstruct_sequence` (every field has the CLI's default).
+
+    Attributes:
+        voxel_size: voxel edge; default ``longest side of the scene box / resolution``.
+        max_depth: depths beyond it (after ``depth_scale``) are dropped before fusion.
+        stride: keep every ``stride``-th frame (0, stride, 2·stride, ...).
+        depth_scale: multiplies ``depth_fn``'s depths and ``pose_fn``'s translations.
+        device: ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"``, ... for the fusion.
+        progress: show progress bars.
+        fps: frame rate; TUM timestamps are frame index / ``fps`` (frame index without it).
+        resolution: voxels along the longest side when ``voxel_size`` is None.
+        trunc_voxels: truncation distance in voxels (Endo-Depth-and-Motion / Open3D use a
+            few voxels; 4 is :class:`TSDFVolume`'s default).
+        max_points: cap on ``points.ply``; the pixel stride is the smallest that fits it.
+        preview_size: ``(width, height)`` of ``preview.png``.
+        volume: ``"sparse"`` (voxel blocks near the surfaces; memory grows with the
+            surface) or ``"dense"`` (every voxel of the box); the same fusion rule on the
+            same voxel lattice.
+    """
+
+    voxel_size: float | None = None
+    max_depth: float | None = None
+    stride: int = 1
+    depth_scale: float = 1.0
+    device: str | torch.device = "auto"
+    progress: bool = True
+    fps: float | None = None
+    resolution: int = DEFAULT_RESOLUTION
+    trunc_voxels: float = 4.0
+    max_points: int = DEFAULT_MAX_POINTS
+    preview_size: tuple[int, int] = (640, 480)
+    volume: str = "sparse"
+
+    def check(self) -> None:
+        """Raise ``ValueError`` with one sentence naming the first bad setting."""
+        if int(self.stride) != self.stride or self.stride < 1:
+            raise ValueError(f"stride must be a positive integer, got {self.stride!r}.")
+        if not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
+            raise ValueError(f"depth_scale must be a positive number, got {self.depth_scale!r}.")
+        if self.max_depth is not None and not self.max_depth > 0:
+            raise ValueError(f"max_depth must be positive, got {self.max_depth!r}.")
+        if self.voxel_size is not None and not (
+            math.isfinite(self.voxel_size) and self.voxel_size > 0
+        ):
+            raise ValueError(f"voxel_size must be a positive number, got {self.voxel_size!r}.")
+        if self.fps is not None and not self.fps > 0:
+            raise ValueError(f"fps must be positive, got {self.fps!r}.")
+        if self.volume not in VOLUMES:
+            raise ValueError(f"volume must be one of {', '.join(VOLUMES)}, got {self.volume!r}.")
+
+
+@dataclass
+class KeptFrames:
+    """The frames :func:`read_frames` kept, with their depth and relative motion.
+
+    Attributes:
+        rgb: ``(H, W, 3)`` uint8 frames.
+        depth: ``(H, W)`` float32 depth maps (0 = invalid, far depth dropped).
+        index: input index of each kept frame.
+        relative: ``T_prev_cur`` ``(4, 4)`` of each kept frame after the first (from ``pose_fn``).
+        num_input: number of input frames read.
+    """
+
+    rgb: list[np.ndarray] = field(default_factory=list)
+    depth: list[np.ndarray] = field(default_factory=list)
+    index: list[int] = field(default_factory=list)
+    relative: list[np.ndarray] = field(default_factory=list)
+    num_input: int = 0
+
+
 def reconstruct_sequence(
     frames: Iterable[np.ndarray],
     K: np.ndarray,
@@ -187,26 +262,18 @@ def reconstruct_sequence(
     depths: Sequence[np.ndarray] | None = None,
     pose_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     poses: np.ndarray | None = None,
-    voxel_size: float | None = None,
-    max_depth: float | None = None,
-    stride: int = 1,
-    depth_scale: float = 1.0,
-    device: str = "auto",
-    progress: bool = True,
-    fps: float | None = None,
     timestamps: Sequence[float] | None = None,
-    resolution: int = DEFAULT_RESOLUTION,
-    trunc_voxels: float = 4.0,
-    max_points: int = DEFAULT_MAX_POINTS,
-    preview_size: tuple[int, int] = (640, 480),
-    volume: str = "sparse",
+    options: ReconstructionOptions | None = None,
+    **settings,
 ) -> ReconstructionOutputs:
     """Fuse a monocular sequence into a mesh and write mesh, point cloud, trajectory, preview.
 
-    See the module docstring for the steps. Depth is z-depth ``(H, W)`` in any unit (0 or
-    non-finite = invalid); the files are in that unit. The pose route implements the
-    chaining of the paper's Eq. (1) motions ``M`` into a trajectory; the fusion is the
-    Curless & Levoy TSDF of :class:`~depthstream.reconstruction.tsdf.TSDFVolume`.
+    See the module docstring for the steps: :func:`read_frames` (frames → depth and
+    motion), :func:`camera_poses`, :func:`volume_box`, the fusion and :func:`write_outputs`.
+    Depth is z-depth ``(H, W)`` in any unit (0 or non-finite = invalid); the files are in
+    that unit. The pose route implements the chaining of the paper's Eq. (1) motions ``M``
+    into a trajectory; the fusion is the Curless & Levoy TSDF of
+    :class:`~depthstream.reconstruction.tsdf.TSDFVolume`.
 
     Args:
         frames: ``(H, W, 3)`` uint8 RGB frames in order (a list or any iterable, e.g. a
@@ -220,22 +287,10 @@ def reconstruct_sequence(
             in the previous *kept* camera (``stride`` frames back); or
         poses: ``(F, 4, 4)`` camera-to-world poses of the input frames (e.g. ground truth).
             Neither is needed for a single kept frame.
-        voxel_size: voxel edge; default ``longest side of the scene box / resolution``.
-        max_depth: depths beyond it (after ``depth_scale``) are dropped before fusion.
-        stride: keep every ``stride``-th frame (0, stride, 2·stride, ...).
-        depth_scale: multiplies ``depth_fn``'s depths and ``pose_fn``'s translations.
-        device: ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"``, ... for the fusion.
-        progress: show progress bars.
-        fps: frame rate; TUM timestamps are frame index / ``fps`` (frame index without it).
-        timestamps: explicit per-input-frame timestamps (override ``fps``).
-        resolution: voxels along the longest side when ``voxel_size`` is None.
-        trunc_voxels: truncation distance in voxels (Endo-Depth-and-Motion / Open3D use a
-            few voxels; 4 is :class:`TSDFVolume`'s default).
-        max_points: cap on ``points.ply``; the pixel stride is the smallest that fits it.
-        preview_size: ``(width, height)`` of ``preview.png``.
-        volume: ``"sparse"`` (voxel blocks near the surfaces; memory grows with the
-            surface) or ``"dense"`` (every voxel of the box); the same fusion rule on the
-            same voxel lattice.
+        timestamps: explicit per-input-frame TUM timestamps (override ``fps``).
+        options: the settings (:class:`ReconstructionOptions`; its defaults when None).
+        **settings: :class:`ReconstructionOptions` fields by name (``voxel_size=…``,
+            ``device=…``), overriding ``options``.
 
     Returns:
         :class:`ReconstructionOutputs`.
@@ -245,6 +300,29 @@ def reconstruct_sequence(
             both of ``pose_fn`` / ``poses`` or neither for several frames, lengths that do not
             match the frames, bad shapes, no frames, no valid depth or a volume too large.
     """
+    opts = dataclasses.replace(options or ReconstructionOptions(), **settings)
+    K, poses = _check_inputs(K, depth_fn, depths, pose_fn, poses, opts)
+    if hasattr(frames, "__len__"):  # fail before running any network
+        _check_lengths(len(frames), depths, poses, timestamps)
+    kept = read_frames(frames, opts, depth_fn=depth_fn, depths=depths, pose_fn=pose_fn)
+    _check_lengths(kept.num_input, depths, poses, timestamps)
+    if poses is None and pose_fn is None and len(kept.rgb) > 1:
+        raise ValueError(
+            f"give pose_fn (a pose network) or poses (given poses) to fuse {len(kept.rgb)} frames."
+        )
+    T_world_cam, stamps = camera_poses(kept, poses, timestamps, opts.fps)
+    K_t = torch.from_numpy(K)
+    depth_t = [torch.from_numpy(d) for d in kept.depth]
+    box = volume_box(depth_t, K_t, T_world_cam, opts)
+    dev = _resolve_device(opts.device)
+    fused = _fuse(opts.volume, box, dev, depth_t, K_t, T_world_cam, kept.rgb, opts.progress)
+    return write_outputs(Path(out_dir), fused, box, kept, K_t, T_world_cam, stamps, opts)
+
+
+def _check_inputs(
+    K, depth_fn, depths, pose_fn, poses, opts: ReconstructionOptions
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(K, poses)`` as float64 arrays, after one clear error for any bad argument."""
     if (depth_fn is None) == (depths is None):
         raise ValueError(
             "give exactly one of depth_fn (a depth network) or depths (given depth maps)"
@@ -254,18 +332,7 @@ def reconstruct_sequence(
         raise ValueError(
             "give at most one of pose_fn (a pose network) or poses (given poses), not both."
         )
-    if int(stride) != stride or stride < 1:
-        raise ValueError(f"stride must be a positive integer, got {stride!r}.")
-    if not (math.isfinite(depth_scale) and depth_scale > 0):
-        raise ValueError(f"depth_scale must be a positive number, got {depth_scale!r}.")
-    if max_depth is not None and not max_depth > 0:
-        raise ValueError(f"max_depth must be positive, got {max_depth!r}.")
-    if voxel_size is not None and not (math.isfinite(voxel_size) and voxel_size > 0):
-        raise ValueError(f"voxel_size must be a positive number, got {voxel_size!r}.")
-    if fps is not None and not fps > 0:
-        raise ValueError(f"fps must be positive, got {fps!r}.")
-    if volume not in VOLUMES:
-        raise ValueError(f"volume must be one of {', '.join(VOLUMES)}, got {volume!r}.")
+    opts.check()
     K = _to_numpy(K).astype(np.float64)
     if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise ValueError(
@@ -277,138 +344,173 @@ def reconstruct_sequence(
             raise ValueError(
                 f"poses must be finite (F, 4, 4) camera-to-world poses, got shape {poses.shape}."
             )
-    if hasattr(frames, "__len__"):  # fail before running any network
-        _check_lengths(len(frames), depths, poses, timestamps)
-    out = Path(out_dir)
+    return K, poses
 
-    # -- 1. frames, depth and relative motion of the kept frames --------------------------
-    kept_rgb: list[np.ndarray] = []
-    kept_depth: list[np.ndarray] = []
-    kept_index: list[int] = []
-    rel: list[np.ndarray] = []
+
+def read_frames(
+    frames: Iterable[np.ndarray],
+    opts: ReconstructionOptions,
+    depth_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+    depths: Sequence[np.ndarray] | None = None,
+    pose_fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+) -> KeptFrames:
+    """Step 1: every ``opts.stride``-th frame, its depth (``depth_fn`` × ``depth_scale`` or the
+    given map, beyond ``max_depth`` dropped) and its motion from the previous kept frame
+    (``pose_fn``, translation × ``depth_scale``).
+
+    Raises:
+        ValueError: an empty sequence, a bad frame, depth map or pose (naming the frame).
+    """
+    kept = KeptFrames()
     size: tuple[int, int] | None = None
-    n_input = 0
     iterator = enumerate(frames)
-    if progress:
+    if opts.progress:
         from tqdm.auto import tqdm
 
         total = len(frames) if hasattr(frames, "__len__") else None
         iterator = tqdm(iterator, total=total, desc="depth and pose", unit="frame", leave=False)
     for i, rgb in iterator:
-        n_input = i + 1
-        if i % stride:
+        kept.num_input = i + 1
+        if i % opts.stride:
             continue
         rgb = _check_frame(rgb, i, size)
         size = rgb.shape[:2]
         if depths is not None:
             if i >= len(depths):
-                continue  # reported below with the full counts
+                continue  # reported by the caller with the full counts
             depth = _check_depth(depths[i], i, size, "depths[i]")
         else:
-            depth = _check_depth(depth_fn(rgb), i, size, "depth_fn's depth") * depth_scale
-        if pose_fn is not None and kept_rgb:
-            T = _check_pose(pose_fn(kept_rgb[-1], rgb), f"pose_fn's pose for frame {i}")
-            T[:3, 3] *= depth_scale
-            rel.append(T)
-        if max_depth is not None:
-            depth = np.where(depth <= max_depth, depth, 0.0).astype(np.float32)
-        kept_rgb.append(rgb)
-        kept_depth.append(depth)
-        kept_index.append(i)
-    if n_input == 0:
+            depth = _check_depth(depth_fn(rgb), i, size, "depth_fn's depth") * opts.depth_scale
+        if pose_fn is not None and kept.rgb:
+            T = _check_pose(pose_fn(kept.rgb[-1], rgb), f"pose_fn's pose for frame {i}")
+            T[:3, 3] *= opts.depth_scale
+            kept.relative.append(T)
+        if opts.max_depth is not None:
+            depth = np.where(depth <= opts.max_depth, depth, 0.0).astype(np.float32)
+        kept.rgb.append(rgb)
+        kept.depth.append(depth)
+        kept.index.append(i)
+    if kept.num_input == 0:
         raise ValueError("no frames to reconstruct: the frame sequence is empty.")
-    _check_lengths(n_input, depths, poses, timestamps)
-    if poses is None and pose_fn is None and len(kept_rgb) > 1:
-        raise ValueError(
-            f"give pose_fn (a pose network) or poses (given poses) to fuse {len(kept_rgb)} frames."
-        )
+    return kept
 
-    # -- 2. camera-to-world poses, world = first kept camera ------------------------------
+
+def camera_poses(
+    kept: KeptFrames,
+    poses: np.ndarray | None,
+    timestamps: Sequence[float] | None,
+    fps: float | None,
+) -> tuple[Tensor, np.ndarray]:
+    """Step 2: ``(F, 4, 4)`` float64 ``T_world_cam`` of the kept frames, world = the first kept
+    camera (the given ``poses`` re-expressed in it, else the chained relative motions), and
+    their ``(F,)`` TUM timestamps (``timestamps``, else frame index / ``fps``)."""
     if poses is not None:
-        given = torch.from_numpy(poses[kept_index])
+        given = torch.from_numpy(poses[kept.index])
         T_world_cam = invert_transform(given[:1]) @ given
-    elif rel:
-        T_world_cam = accumulate_poses(np.stack(rel))
+    elif kept.relative:
+        T_world_cam = accumulate_poses(np.stack(kept.relative))
     else:
         T_world_cam = torch.eye(4, dtype=torch.float64)[None]
-    T_world_cam = T_world_cam.to(torch.float64)
     if timestamps is not None:
-        stamps = np.asarray(timestamps, dtype=np.float64)[kept_index]
+        stamps = np.asarray(timestamps, dtype=np.float64)[kept.index]
     else:
-        stamps = np.asarray(kept_index, dtype=np.float64) / (fps if fps else 1.0)
+        stamps = np.asarray(kept.index, dtype=np.float64) / (fps if fps else 1.0)
+    return T_world_cam.to(torch.float64), stamps
 
-    # -- 3. the volume -------------------------------------------------------------------
-    K_t = torch.from_numpy(K)
-    depth_t = [torch.from_numpy(d) for d in kept_depth]
-    # the box of each frame, merged (one frame's points at a time bounds the memory)
+
+@dataclass
+class VolumeBox:
+    """The voxel lattice of a reconstruction: ``lower`` / ``upper`` ``(3,)`` corners of the
+    volume box (the lattice starts at ``lower``), voxel edge and truncation distance."""
+
+    lower: Tensor
+    upper: Tensor
+    voxel: float
+    trunc: float
+
+
+def volume_box(
+    depths: Sequence[Tensor], K: Tensor, T_world_cam: Tensor, opts: ReconstructionOptions
+) -> VolumeBox:
+    """Step 3: the volume's lattice. The box of the back-projected depths (merged one frame
+    at a time, which bounds the memory), the voxel edge (``opts.voxel_size`` or
+    :func:`default_voxel_size` of ``opts.resolution``), the truncation ``trunc_voxels · voxel``,
+    and the box grown by ``trunc + voxel`` on every side.
+
+    Raises:
+        ValueError: no frame has valid depth.
+    """
     boxes = [
-        bounds_from_frames([d], [K_t], [T], stride=1)
-        for d, T in zip(depth_t, T_world_cam, strict=True)
+        bounds_from_frames([d], [K], [T], stride=1)
+        for d, T in zip(depths, T_world_cam, strict=True)
         if bool((d > 0).any())
     ]
     if not boxes:
         raise ValueError(
             "no valid depth in any frame"
-            + (f" within max_depth = {max_depth}" if max_depth is not None else "")
+            + (f" within max_depth = {opts.max_depth}" if opts.max_depth is not None else "")
             + "; nothing to reconstruct."
         )
     lower = torch.stack([lo for lo, _ in boxes]).min(0).values
     upper = torch.stack([hi for _, hi in boxes]).max(0).values
     voxel = (
-        float(voxel_size)
-        if voxel_size is not None
-        else default_voxel_size(lower, upper, resolution)
+        float(opts.voxel_size)
+        if opts.voxel_size is not None
+        else default_voxel_size(lower, upper, opts.resolution)
     )
-    trunc = trunc_voxels * voxel
-    lower, upper = lower - (trunc + voxel), upper + (trunc + voxel)
+    trunc = opts.trunc_voxels * voxel
+    return VolumeBox(lower - (trunc + voxel), upper + (trunc + voxel), voxel, trunc)
 
-    # -- 4. fusion and files -------------------------------------------------------------
-    dev = _resolve_device(device)
-    fused = _fuse(
-        volume, lower, upper, voxel, trunc, dev, depth_t, K_t, T_world_cam, kept_rgb, progress
-    )
+
+def write_outputs(
+    out: Path,
+    fused: TSDFVolume | SparseTSDFVolume,
+    box: VolumeBox,
+    kept: KeptFrames,
+    K: Tensor,
+    T_world_cam: Tensor,
+    stamps: np.ndarray,
+    opts: ReconstructionOptions,
+) -> ReconstructionOutputs:
+    """Step 4's files in ``out``: the fused volume's mesh, the coloured point cloud of the kept
+    frames (pixel stride the smallest that keeps ``opts.max_points``), the TUM trajectory and
+    the preview; returns what was written."""
     verts, faces, colors = fused.extract_mesh()
-
     out.mkdir(parents=True, exist_ok=True)
     mesh_path = write_mesh_ply(out / MESH_FILE, verts, faces, colors)
-
-    n_valid = sum(int((d > 0).sum()) for d in kept_depth)
-    point_stride = max(1, math.ceil(math.sqrt(n_valid / max(1, int(max_points)))))
+    n_valid = sum(int((d > 0).sum()) for d in kept.depth)
+    point_stride = max(1, math.ceil(math.sqrt(n_valid / max(1, int(opts.max_points)))))
     clouds = [
-        depth_to_points(d, K_t, T, color=torch.from_numpy(c), stride=point_stride)
-        for d, T, c in zip(depth_t, T_world_cam, kept_rgb, strict=True)
+        depth_to_points(torch.from_numpy(d), K, T, color=torch.from_numpy(c), stride=point_stride)
+        for d, T, c in zip(kept.depth, T_world_cam, kept.rgb, strict=True)
     ]
     points = torch.cat([p.to(torch.float64) for p, _ in clouds])
     point_colors = torch.cat([c for _, c in clouds])
     points_path = write_ply_points(out / POINTS_FILE, points, point_colors)
-
     trajectory_path = write_tum(out / TRAJECTORY_FILE, stamps, T_world_cam)
     preview_path = out / PREVIEW_FILE
-    render_preview(verts, faces, colors, path=preview_path, size=preview_size)
+    render_preview(verts, faces, colors, path=preview_path, size=opts.preview_size)
     return ReconstructionOutputs(
         mesh=mesh_path,
         point_cloud=points_path,
         trajectory=trajectory_path,
         preview=preview_path,
-        num_frames=len(kept_rgb),
-        voxel_size=voxel,
+        num_frames=len(kept.rgb),
+        voxel_size=box.voxel,
         num_vertices=int(verts.shape[0]),
         num_faces=int(faces.shape[0]),
         num_points=int(points.shape[0]),
         point_stride=point_stride,
         poses=T_world_cam.numpy(),
         timestamps=stamps,
-        bounds=(lower.numpy(), upper.numpy()),
+        bounds=(box.lower.numpy(), box.upper.numpy()),
         allocated_voxels=int(fused.num_voxels),
     )
 
 
 def _fuse(
     kind: str,
-    lower: Tensor,
-    upper: Tensor,
-    voxel: float,
-    trunc: float,
+    box: VolumeBox,
     device: torch.device,
     depths: Sequence[Tensor],
     K: Tensor,
@@ -416,13 +518,14 @@ def _fuse(
     rgbs: Sequence[np.ndarray],
     progress: bool,
 ) -> TSDFVolume | SparseTSDFVolume:
-    """Fuse the kept frames into a ``kind`` volume whose voxel lattice starts at ``lower``.
+    """Fuse the kept frames into a ``kind`` volume whose voxel lattice starts at ``box.lower``.
 
     Raises:
         ValueError: the volume would be too large (the dense box above
             :data:`MAX_VOXELS`, the sparse box's longest side above
             :data:`MAX_SPARSE_SIDE` or its allocated blocks above :data:`MAX_VOXELS`).
     """
+    lower, upper, voxel, trunc = box.lower, box.upper, box.voxel, box.trunc
     sides = [math.ceil(float(e) / voxel) + 1 for e in (upper - lower)]
     n_voxels = math.prod(sides)
     too_big = n_voxels > MAX_VOXELS if kind == "dense" else max(sides) > MAX_SPARSE_SIDE
@@ -488,14 +591,46 @@ def reconstruct_from_layout(
         frame_range: ``(start, stop)`` frame indices (``stop`` exclusive, None = end).
         stride: keep every ``stride``-th frame of the range.
         fps: frame rate for the TUM timestamps.
-        **kwargs: further :func:`reconstruct_sequence` arguments (``voxel_size``,
-            ``max_depth``, ``depth_scale``, ``device``, ``progress``, ...).
+        **kwargs: ``options=`` (:class:`ReconstructionOptions`) and further
+            :func:`reconstruct_sequence` settings (``voxel_size``, ``max_depth``,
+            ``depth_scale``, ``device``, ``progress``, ...).
 
     Raises:
         ValueError: an unknown sequence, an empty frame range, ground truth asked of a
             layout without it (the message names the dataset root and sequence), or the
             errors of :func:`reconstruct_sequence`.
     """
+    root = getattr(layout, "root", "?")
+    _check_layout_request(layout, sequence, use_gt_depth, use_gt_pose, depth_fn, pose_fn)
+    indices = layout_frame_indices(layout, sequence, frame_range, stride)
+    depths = _layout_ground_truth(layout, sequence, indices, "depth") if use_gt_depth else None
+    poses = None
+    if use_gt_pose:
+        poses = np.stack(_layout_ground_truth(layout, sequence, indices, "pose"))
+    elif pose_fn is None and len(indices) > 1:
+        raise ValueError(
+            "give pose_fn (a pose network) or use_gt_pose=True to reconstruct "
+            f"sequence '{sequence}' of '{root}'."
+        )
+    stamps = np.asarray(indices, dtype=np.float64) / (fps if fps else 1.0)
+    frames = (layout.image(sequence, i) for i in indices)
+    return reconstruct_sequence(
+        _Sized(frames, len(indices)),
+        layout.intrinsics(sequence),
+        out_dir,
+        depth_fn=depth_fn,
+        depths=depths,
+        pose_fn=pose_fn,
+        poses=poses,
+        timestamps=stamps,
+        **{**kwargs, "stride": 1},  # the layout's frames are already strided
+    )
+
+
+def _check_layout_request(
+    layout, sequence: str, use_gt_depth: bool, use_gt_pose: bool, depth_fn, pose_fn
+) -> None:
+    """One clear error for an unknown sequence or a depth / pose source given twice or not at all."""
     root = getattr(layout, "root", "?")
     names = layout.sequences()
     if sequence not in names:
@@ -512,6 +647,17 @@ def reconstruct_from_layout(
             "give depth_fn (a depth network) or use_gt_depth=True to reconstruct "
             f"sequence '{sequence}' of '{root}'."
         )
+
+
+def layout_frame_indices(
+    layout, sequence: str, frame_range: tuple[int, int | None] | None, stride: int
+) -> list[int]:
+    """The layout frame indices ``range(start, stop, stride)`` of ``frame_range`` (``stop``
+    exclusive, None = the sequence's end, clipped to it).
+
+    Raises:
+        ValueError: a bad stride or a range that holds no frame.
+    """
     if int(stride) != stride or stride < 1:
         raise ValueError(f"stride must be a positive integer, got {stride!r}.")
     n = layout.num_frames(sequence)
@@ -519,52 +665,34 @@ def reconstruct_from_layout(
     stop = n if stop is None else min(int(stop), n)
     indices = list(range(int(start), stop, int(stride)))
     if not indices or int(start) < 0:
+        root = getattr(layout, "root", "?")
         raise ValueError(
             f"frame range {frame_range} holds no frames of sequence '{sequence}' of '{root}' ({n} frames)."
         )
+    return indices
 
-    depths = None
-    if use_gt_depth:
-        depths = []
-        for i in indices:
-            d = layout.depth(sequence, i)
-            if d is None:
-                raise ValueError(
-                    f"the dataset at '{root}' has no ground-truth depth for sequence '{sequence}' "
-                    f"(frame {i}); use a depth checkpoint instead of ground-truth depth."
-                )
-            depths.append(d)
-    poses = None
-    if use_gt_pose:
-        poses = []
-        for i in indices:
-            T = layout.pose(sequence, i)
-            if T is None:
-                raise ValueError(
-                    f"the dataset at '{root}' has no ground-truth poses for sequence '{sequence}' "
-                    f"(frame {i}); use a pose checkpoint instead of ground-truth poses."
-                )
-            poses.append(T)
-        poses = np.stack(poses)
-    elif pose_fn is None and len(indices) > 1:
-        raise ValueError(
-            "give pose_fn (a pose network) or use_gt_pose=True to reconstruct "
-            f"sequence '{sequence}' of '{root}'."
-        )
-    stamps = np.asarray(indices, dtype=np.float64) / (fps if fps else 1.0)
-    frames = (layout.image(sequence, i) for i in indices)
-    return reconstruct_sequence(
-        _Sized(frames, len(indices)),
-        layout.intrinsics(sequence),
-        out_dir,
-        depth_fn=depth_fn,
-        depths=depths,
-        pose_fn=pose_fn,
-        poses=poses,
-        stride=1,
-        timestamps=stamps,
-        **kwargs,
-    )
+
+def _layout_ground_truth(
+    layout, sequence: str, indices: Sequence[int], what: str
+) -> list[np.ndarray]:
+    """``layout.depth`` or ``layout.pose`` (``what``) of every kept frame.
+
+    Raises:
+        ValueError: a frame without it (naming the dataset root, sequence and frame).
+    """
+    root = getattr(layout, "root", "?")
+    read = layout.depth if what == "depth" else layout.pose
+    values = []
+    for i in indices:
+        value = read(sequence, i)
+        if value is None:
+            plural = "depth" if what == "depth" else "poses"
+            raise ValueError(
+                f"the dataset at '{root}' has no ground-truth {plural} for sequence '{sequence}' "
+                f"(frame {i}); use a {what} checkpoint instead of ground-truth {plural}."
+            )
+        values.append(value)
+    return values
 
 
 class _Sized:
