@@ -249,26 +249,10 @@ def endoscopic_loss(
         (``L_i``) and ``"<term>/<i>"``; all scalars.
     """
     n = len(disps)
-    if n == 0:
-        raise ValueError("endoscopic_loss needs at least one decoder level.")
-    weights = [1.0 / n] * n if level_weights is None else [float(k) for k in level_weights]
-    if len(weights) != n:
-        raise ValueError(f"level_weights has {len(weights)} entries for {n} decoder levels.")
-    if len(lambdas) != 3:
-        raise ValueError(f"lambdas must be (λ1, λ2, λ3), got {tuple(lambdas)}.")
-    num_sources = len(sources)
-    masks = list(masks) if masks is not None else [None] * num_sources
-    if appearance is not None:
-        if len(appearance) != num_sources or any(len(a) != n for a in appearance):
-            raise ValueError(
-                f"appearance must hold {n} levels for each of the {num_sources} sources."
-            )
-        if registered is None or len(registered) != num_sources:
-            raise ValueError(
-                "endoscopic_loss: the appearance terms need one registered source per source frame."
-            )
-    if len(masks) != num_sources:
-        raise ValueError(f"got {len(masks)} masks for {num_sources} source frames.")
+    weights = _check_endoscopic_inputs(
+        n, len(sources), appearance, registered, masks, lambdas, level_weights
+    )
+    masks = list(masks) if masks is not None else [None] * len(sources)
     l1, l2, l3 = (float(x) for x in lambdas)
     size = tuple(target.shape[-2:])
     zero = target.new_zeros(())
@@ -278,24 +262,11 @@ def endoscopic_loss(
     )
     loss = zero
     for i, (disp, k) in enumerate(zip(disps, weights, strict=True)):
-        depth = full_resolution_depth(disp, size, min_depth, max_depth)
-        warped = warp_sources(sources, depth, poses, K)
-        ph = rs = ax = zero
-        for j, (w, mask) in enumerate(zip(warped, masks, strict=True)):
-            calibrated = target
-            if appearance is not None:
-                calibrated = calibrate_brightness(target, appearance[j][i], mask)
-                rs = rs + residual_smoothness(appearance[j][i], target, registered[j], mask)
-                ax = ax + auxiliary_loss(calibrated, registered[j], mask)
-            ph = ph + masked_mean(photometric_error(w, calibrated, alpha), mask)
-        terms = {
-            "photometric": ph / num_sources,
-            "residual_smoothness": rs / num_sources,
-            "auxiliary": ax / num_sources,
-            "depth_smoothness": edge_aware_smoothness(
-                disp[:, :1], resize_image(target, tuple(disp.shape[-2:]))
-            ),
-        }
+        warped = warp_sources(
+            sources, full_resolution_depth(disp, size, min_depth, max_depth), poses, K
+        )
+        level_flows = None if appearance is None else [a[i] for a in appearance]
+        terms = endoscopic_level_terms(target, warped, disp, level_flows, registered, masks, alpha)
         level = (
             terms["photometric"]
             + l1 * terms["residual_smoothness"]
@@ -310,6 +281,84 @@ def endoscopic_loss(
     out.update(totals)
     out["loss"] = loss
     return out
+
+
+def _check_endoscopic_inputs(
+    n: int,
+    num_sources: int,
+    appearance: Sequence[Sequence[Tensor]] | None,
+    registered: Sequence[Tensor] | None,
+    masks: Sequence[Tensor] | None,
+    lambdas: Sequence[float],
+    level_weights: Sequence[float] | None,
+) -> list[float]:
+    """The level weights ``k_i`` of :func:`endoscopic_loss` (default ``1 / n``), after one
+    clear error for inputs that do not fit together."""
+    if n == 0:
+        raise ValueError("endoscopic_loss needs at least one decoder level.")
+    weights = [1.0 / n] * n if level_weights is None else [float(k) for k in level_weights]
+    if len(weights) != n:
+        raise ValueError(f"level_weights has {len(weights)} entries for {n} decoder levels.")
+    if len(lambdas) != 3:
+        raise ValueError(f"lambdas must be (λ1, λ2, λ3), got {tuple(lambdas)}.")
+    if appearance is not None:
+        if len(appearance) != num_sources or any(len(a) != n for a in appearance):
+            raise ValueError(
+                f"appearance must hold {n} levels for each of the {num_sources} sources."
+            )
+        if registered is None or len(registered) != num_sources:
+            raise ValueError(
+                "endoscopic_loss: the appearance terms need one registered source per source frame."
+            )
+    if masks is not None and len(masks) != num_sources:
+        raise ValueError(f"got {len(masks)} masks for {num_sources} source frames.")
+    return weights
+
+
+def endoscopic_level_terms(
+    target: Tensor,
+    warped: Sequence[Tensor],
+    disp: Tensor,
+    appearance: Sequence[Tensor] | None,
+    registered: Sequence[Tensor] | None,
+    masks: Sequence[Tensor | None],
+    alpha: float = 0.85,
+) -> dict[str, Tensor]:
+    """The terms of one decoder level of :func:`endoscopic_loss` (eqs. 8–11), unweighted.
+
+    Args:
+        target: ``(B, 3, H, W)`` frame ``t``.
+        warped: per source, ``(B, 3, H, W)`` ``I_{s→t}`` warped with this level's depth.
+        disp: ``(B, 1, h, w)`` this level's sigmoid map.
+        appearance: per source, this level's appearance flow ``(B, 3, h, w)``; ``None``
+            disables the calibration, ``l_rs`` and ``l_ax`` (they are 0).
+        registered: per source, ``(B, 3, H, W)`` the registered source (with ``appearance``).
+        masks: per source, ``(B, 1, H, W)`` occlusion mask or ``None``.
+        alpha: SSIM weight.
+
+    Returns:
+        ``{"photometric", "residual_smoothness", "auxiliary"}`` averaged over the sources
+        (against the calibrated target ``clip(I_t + A_δ M, 0, 1)``) and
+        ``"depth_smoothness"`` (``l_es`` of the mean-normalised disparity against the
+        target resized to the level); scalars.
+    """
+    num_sources = len(warped)
+    ph = rs = ax = target.new_zeros(())
+    for j, (w, mask) in enumerate(zip(warped, masks, strict=True)):
+        calibrated = target
+        if appearance is not None:
+            calibrated = calibrate_brightness(target, appearance[j], mask)
+            rs = rs + residual_smoothness(appearance[j], target, registered[j], mask)
+            ax = ax + auxiliary_loss(calibrated, registered[j], mask)
+        ph = ph + masked_mean(photometric_error(w, calibrated, alpha), mask)
+    return {
+        "photometric": ph / num_sources,
+        "residual_smoothness": rs / num_sources,
+        "auxiliary": ax / num_sources,
+        "depth_smoothness": edge_aware_smoothness(
+            disp[:, :1], resize_image(target, tuple(disp.shape[-2:]))
+        ),
+    }
 
 
 def correspondence_loss(
