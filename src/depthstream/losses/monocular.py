@@ -209,17 +209,10 @@ def endoscopic_loss(
 ) -> dict[str, Tensor]:
     """The endoscopic paper's objective with its inter-layer loss (eqs. 7–12).
 
-    At each decoder level ``i`` (disparity upsampled to ``(H, W)``, then depth) and for each
-    source ``j``: ``I_{s→t}`` is the source warped with depth and pose; the target is
-    calibrated by that level's appearance flow, ``I_t' = clip(I_t + A_δ M, 0, 1)``
-    (:func:`~depthstream.models.appearance.calibrate_brightness`); then
-
-    * ``l_ph = mean_M(α (1−SSIM(I_{s→t}, I_t'))/2 + (1−α)|I_{s→t} − I_t'|)``,
-    * ``l_rs`` (eq. 9) and ``l_ax`` (eq. 10) against the registered source ``I_reg``,
-    * ``l_es`` (eq. 11): edge-aware smoothness of the mean-normalised level-``i``
-      disparity against the target resized to level ``i``;
-
-    source terms are averaged over sources (AF-SfMLearner), the level loss is
+    At each decoder level ``i`` (disparity upsampled to ``(H, W)``, then depth) every source
+    is warped with depth and pose (``I_{s→t}``) and :func:`endoscopic_level_terms` gives the
+    level's ``l_ph``, ``l_rs``, ``l_ax`` (averaged over sources, AF-SfMLearner) and ``l_es``
+    (eqs. 8–11); the level loss is
     ``L_i = l_ph + λ1 l_rs + λ2 l_ax + λ3 l_es`` (eq. 7 plus the photometric term it
     calibrates) and ``loss = Σ_i k_i L_i`` (eq. 12). The paper's ``k_i = 0.2`` for
     ``n = 5`` levels is the default ``level_weights`` (``1 / n`` each). Unlike
@@ -325,6 +318,15 @@ def endoscopic_level_terms(
     alpha: float = 0.85,
 ) -> dict[str, Tensor]:
     """The terms of one decoder level of :func:`endoscopic_loss` (eqs. 8–11), unweighted.
+
+    For each source ``j`` the target is calibrated by the level's appearance flow,
+    ``I_t' = clip(I_t + A_δ M, 0, 1)``
+    (:func:`~depthstream.models.appearance.calibrate_brightness`); then
+
+    * ``l_ph = mean_M(α (1−SSIM(I_{s→t}, I_t'))/2 + (1−α)|I_{s→t} − I_t'|)``,
+    * ``l_rs`` (eq. 9) and ``l_ax`` (eq. 10) against the registered source ``I_reg``,
+    * ``l_es`` (eq. 11): edge-aware smoothness of the mean-normalised level disparity
+      against the target resized to the level.
 
     Args:
         target: ``(B, 3, H, W)`` frame ``t``.
