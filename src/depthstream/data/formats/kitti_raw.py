@@ -9,7 +9,9 @@ Layout (the same tree monodepth2's ``KITTIRAWDataset`` / ``KITTIDepthDataset`` r
         image_03/data/%010d.png|.jpg          right colour camera (camera 3)
         velodyne_points/data/%010d.bin        float32 (x, y, z, reflectance), x fwd, y left, z up
         proj_depth/groundtruth/image_02/%010d.png   uint16 depth * 256, 0 = invalid
+        oxts/data/%010d.txt                   GPS/IMU packets (30 values, KITTI's dataformat.txt)
         poses.txt                             optional: one row-major 3x4 T_world_cam2 per frame
+    <root>/<date>/calib_imu_to_velo.txt       R, T  (IMU -> velodyne; read for OXTS poses)
     <split_dir>/{train,val,test}_files.txt    "<date>/<drive> <frame> l|r" (default <root>/splits)
 
 The KITTI depth benchmark ships ``proj_depth`` in a separate tree
@@ -40,6 +42,16 @@ and of a synthetic tree land on the pixels the cameras saw them at. ``pixel_conv
 reads a calibration whose ``P_rect`` is already 0-based (depthstream trees written before this
 convention).
 
+**Camera poses.** A drive's ``poses.txt`` (the renderer writes one) gives ``T_world_cam2``
+directly. Real KITTI raw has none, only the OXTS packets: then :meth:`KittiRawLayout.pose`
+derives them as pykitti does (``utils.load_oxts_packets_and_poses`` / ``pose_from_oxts_packet``;
+:func:`oxts_T_w_imu`): a Mercator projection of (lat, lon) with the scale ``cos(lat_0)`` of the
+first packet, ``R = Rz(yaw) · Ry(pitch) · Rx(roll)``, ``T_w_imu`` in East-North-Up with the
+first position as origin; the camera's pose is ``T_w_imu · T_cam2_imu⁻¹`` with ``T_cam2_imu``
+chained through the rectification as pykitti's ``raw._load_calib`` chains it
+(:func:`kitti_T_cam_imu`), and it is returned relative to the drive's first camera
+(``T_world_cam2 = C_0⁻¹ · C_k``: the world is camera 2 at frame 0, as in KITTI odometry's poses).
+
 Hand-written rather than taken from a library: no maintained package reads this layout
 (pykitti has no velodyne-to-depth projection and is unmaintained).
 """
@@ -67,6 +79,10 @@ PIXEL_CONVENTIONS = ("devkit", "zero_based")
 #: The KITTI devkit's pixel offset: ``P_rect`` gives 1-based (MATLAB) pixel coordinates.
 DEVKIT_PIXEL_OFFSET = 1.0
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+#: earth radius (m) of pykitti's ``pose_from_oxts_packet`` Mercator projection
+EARTH_RADIUS = 6378137.0
+#: values per OXTS packet (KITTI raw ``oxts/dataformat.txt``: lat, lon, alt, roll, pitch, yaw, ...)
+OXTS_PACKET_SIZE = 30
 _CAMERA = {"l": 2, "r": 3}
 _DATE = re.compile(r"\d{4}_\d{2}_\d{2}")
 
@@ -116,10 +132,7 @@ def calib_matrix(calib: dict, key: str, shape: tuple[int, ...], path: str | Path
 
 def velo_to_cam_transform(calib_velo: dict, path: str | Path) -> np.ndarray:
     """``(4, 4)`` ``T_cam0_velo`` from a parsed ``calib_velo_to_cam.txt`` (keys ``R``, ``T``)."""
-    T = np.eye(4)
-    T[:3, :3] = calib_matrix(calib_velo, "R", (3, 3), path)
-    T[:3, 3] = calib_matrix(calib_velo, "T", (3,), path)
-    return T
+    return rigid_from_calib(calib_velo, path)
 
 
 def stereo_rig_from_projections(P_left: np.ndarray, P_right: np.ndarray) -> StereoRig:
@@ -240,6 +253,92 @@ def velodyne_to_depth(
     return out.astype(np.float32)
 
 
+def rigid_from_calib(calib: dict, path: str | Path) -> np.ndarray:
+    """``(4, 4)`` rigid transform of a parsed KITTI calibration with keys ``R`` (9) and ``T`` (3)."""
+    T = np.eye(4)
+    T[:3, :3] = calib_matrix(calib, "R", (3, 3), path)
+    T[:3, 3] = calib_matrix(calib, "T", (3,), path)
+    return T
+
+
+def kitti_T_cam_imu(
+    cam_to_cam: dict, T_cam0_velo: np.ndarray, T_velo_imu: np.ndarray, cam: int = 2, path: str | Path = ""
+) -> np.ndarray:
+    """``(4, 4)`` IMU -> rectified camera ``cam``, as pykitti's ``raw._load_calib`` chains it:
+    ``T_N · R_rect_00 · T_cam0_velo · T_velo_imu`` with ``T_N`` the x shift ``P_rect_0N[0, 3] / fx``.
+
+    Args:
+        cam_to_cam: parsed ``calib_cam_to_cam.txt`` (:func:`read_kitti_calib`) of file ``path``.
+        T_cam0_velo: ``(4, 4)`` velodyne -> unrectified camera 0 (``calib_velo_to_cam.txt``).
+        T_velo_imu: ``(4, 4)`` IMU -> velodyne (``calib_imu_to_velo.txt``).
+    """
+    P = calib_matrix(cam_to_cam, f"P_rect_0{cam}", (3, 4), path)
+    shift = np.eye(4)
+    shift[0, 3] = P[0, 3] / P[0, 0]
+    rect = np.eye(4)
+    rect[:3, :3] = calib_matrix(cam_to_cam, "R_rect_00", (3, 3), path)
+    return shift @ rect @ T_cam0_velo @ T_velo_imu
+
+
+def mercator_from_latlon(lat, lon, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """pykitti's ``pose_from_oxts_packet`` translation: ``(tx, ty)`` in metres of (lat, lon) in degrees,
+    ``tx = s·lon·π·r/180``, ``ty = s·r·ln tan((90 + lat)·π/360)``, ``r`` = :data:`EARTH_RADIUS`."""
+    lat, lon = np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
+    tx = scale * lon * np.pi * EARTH_RADIUS / 180.0
+    ty = scale * EARTH_RADIUS * np.log(np.tan((90.0 + lat) * np.pi / 360.0))
+    return tx, ty
+
+
+def rotation_from_oxts(roll, pitch, yaw) -> np.ndarray:
+    """``(..., 3, 3)`` ``R = Rz(yaw) · Ry(pitch) · Rx(roll)`` of OXTS angles in radians (pykitti's order)."""
+    roll, pitch, yaw = (np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    R = np.empty(roll.shape + (3, 3))
+    R[..., 0, :] = np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1)
+    R[..., 1, :] = np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1)
+    R[..., 2, :] = np.stack([-sp, cp * sr, cp * cr], -1)
+    return R
+
+
+def oxts_T_w_imu(packets: np.ndarray) -> np.ndarray:
+    """``(F, 4, 4)`` IMU poses of ``(F, 30)`` OXTS packets, pykitti's ``oxts[i].T_w_imu``.
+
+    East-North-Up metres: ``t = (tx, ty, alt)`` (:func:`mercator_from_latlon` with the scale
+    ``cos(lat_0)`` of the first packet) minus the first packet's ``t``;
+    ``R`` = :func:`rotation_from_oxts` of (roll, pitch, yaw).
+    """
+    packets = np.asarray(packets, dtype=np.float64)
+    scale = float(np.cos(packets[0, 0] * np.pi / 180.0))
+    tx, ty = mercator_from_latlon(packets[:, 0], packets[:, 1], scale)
+    t = np.stack([tx, ty, packets[:, 2]], axis=-1)
+    T = np.tile(np.eye(4), (len(packets), 1, 1))
+    T[:, :3, :3] = rotation_from_oxts(packets[:, 3], packets[:, 4], packets[:, 5])
+    T[:, :3, 3] = t - t[0]
+    return T
+
+
+def read_oxts_packets(folder: str | Path, num_frames: int) -> np.ndarray:
+    """``(F, 30)`` float64 packets of ``<drive>/oxts/data/%010d.txt``, one file per frame.
+
+    Raises:
+        DataFormatError: naming the folder when it holds another number of packets than
+            ``num_frames``, or the file whose line does not hold 30 numbers.
+    """
+    files = numbered_files(folder, (".txt",), "KITTI OXTS")
+    if len(files) != num_frames:
+        raise DataFormatError(f"KITTI OXTS folder '{folder}' holds {len(files)} packets for {num_frames} frames.")
+    packets = []
+    for path in files:
+        try:
+            values = [float(v) for v in path.read_text().split()]
+        except ValueError:
+            values = []
+        if len(values) != OXTS_PACKET_SIZE:
+            raise DataFormatError(f"KITTI OXTS packet '{path}' does not hold {OXTS_PACKET_SIZE} numbers.")
+        packets.append(values)
+    return np.asarray(packets, dtype=np.float64)
+
+
 class KittiRawLayout:
     """KITTI raw drives as sequences named ``<date>/<date>_drive_XXXX_sync``.
 
@@ -356,15 +455,27 @@ class KittiRawLayout:
         """``<drive>/velodyne_points/data/%010d.bin``."""
         return self._drive(sequence) / "velodyne_points" / "data" / f"{frame:010d}.bin"
 
-    def velodyne_depth(self, sequence: str, frame: int, side: str = "l") -> np.ndarray:
-        """``(H0, W0)`` float32 sparse depth of the frame's scan (:func:`velodyne_to_depth`),
-        at the ``S_rect_02`` image size like monodepth2."""
-        calib, path = self._cam_calib(sequence)
+    def _T_cam0_velo(self, sequence: str) -> np.ndarray:
+        """``(4, 4)`` velodyne -> camera 0 of the drive's date (``calib_velo_to_cam.txt``)."""
         date = sequence.split("/")[0]
         if date not in self._velo_to_cam:
             velo_path = Path(self.root) / date / "calib_velo_to_cam.txt"
             self._velo_to_cam[date] = velo_to_cam_transform(read_kitti_calib(velo_path), velo_path)
-        T_cam_velo = self._velo_to_cam[date]
+        return self._velo_to_cam[date]
+
+    def T_cam2_imu(self, sequence: str) -> np.ndarray:
+        """``(4, 4)`` IMU -> rectified camera 2 of the drive's date (:func:`kitti_T_cam_imu`;
+        pykitti's ``calib.T_cam2_imu``)."""
+        calib, path = self._cam_calib(sequence)
+        imu_path = Path(self.root) / sequence.split("/")[0] / "calib_imu_to_velo.txt"
+        T_velo_imu = rigid_from_calib(read_kitti_calib(imu_path), imu_path)
+        return kitti_T_cam_imu(calib, self._T_cam0_velo(sequence), T_velo_imu, 2, path)
+
+    def velodyne_depth(self, sequence: str, frame: int, side: str = "l") -> np.ndarray:
+        """``(H0, W0)`` float32 sparse depth of the frame's scan (:func:`velodyne_to_depth`),
+        at the ``S_rect_02`` image size like monodepth2."""
+        calib, path = self._cam_calib(sequence)
+        T_cam_velo = self._T_cam0_velo(sequence)
         width, height = calib_matrix(calib, "S_rect_02", (2,), path)
         return velodyne_to_depth(
             load_velodyne_points(self.velodyne_path(sequence, frame)),
@@ -402,13 +513,26 @@ class KittiRawLayout:
             return None
         return read_png_uint16(path, "KITTI depth PNG").astype(np.float32) / 256.0
 
+    def oxts_camera_poses(self, sequence: str) -> np.ndarray:
+        """``(F, 4, 4)`` ``T_world_cam2`` of the drive's OXTS packets, the world being camera 2 at
+        frame 0: ``C_0⁻¹ · C_k`` with ``C_k = T_w_imu[k] · T_cam2_imu⁻¹`` (:func:`oxts_T_w_imu`)."""
+        folder = self._drive(sequence) / "oxts" / "data"
+        T_w_imu = oxts_T_w_imu(read_oxts_packets(folder, self.num_frames(sequence)))
+        cameras = T_w_imu @ np.linalg.inv(self.T_cam2_imu(sequence))
+        return np.linalg.inv(cameras[0]) @ cameras
+
     def pose(self, sequence: str, frame: int) -> np.ndarray | None:
-        """``(4, 4)`` T_world_cam2 from ``<drive>/poses.txt``, or None when the drive has none."""
+        """``(4, 4)`` T_world_cam2 from ``<drive>/poses.txt``; without it from the OXTS packets
+        (:meth:`oxts_camera_poses`, world = the first camera); None when the drive has neither."""
         if sequence not in self._poses:
-            path = self._drive(sequence) / "poses.txt"
-            self._poses[sequence] = (
-                read_pose_file(path, self.num_frames(sequence)) if path.exists() else None
-            )
+            drive = self._drive(sequence)
+            path = drive / "poses.txt"
+            if path.exists():
+                self._poses[sequence] = read_pose_file(path, self.num_frames(sequence))
+            elif (drive / "oxts" / "data").is_dir():
+                self._poses[sequence] = self.oxts_camera_poses(sequence)
+            else:
+                self._poses[sequence] = None
         poses = self._poses[sequence]
         return None if poses is None else poses[frame].copy()
 

@@ -17,7 +17,8 @@ Conventions (KITTI raw's ``dataformat.txt``, pykitti ``utils.pose_from_oxts_pack
 the street) into East-North-Up (x east, y north, z up: the street runs north), so
 ``T_w_imu = T_ENU_WORLD · T_world_cam2 · T_cam2_imu``, and :func:`oxts_packets` inverts
 pykitti's formulas exactly: pykitti's ``oxts[i].T_w_imu`` gives back these poses up to the
-first position (and float64 rounding of the text, ~1e-7 m).
+first position (and float64 rounding of the text, ~1e-7 m). The forward direction, packets
+to poses, is the reader's (:func:`depthstream.data.formats.kitti_raw.oxts_T_w_imu`).
 
 Velocities, accelerations and angular rates are central differences of the poses at the
 frame rate (KITTI: 10 Hz); accelerations are specific forces (gravity included, ``az ≈ 9.81``
@@ -33,6 +34,9 @@ from pathlib import Path
 import numpy as np
 import torch
 from kornia.geometry.conversions import rotation_matrix_to_axis_angle
+
+# the forward formulas (packet -> pose) are the reader's; this module inverts them
+from depthstream.data.formats.kitti_raw import EARTH_RADIUS, mercator_from_latlon
 
 #: the 30 fields of an OXTS packet, in file order (KITTI raw ``oxts/dataformat.txt``)
 OXTS_FIELDS = (
@@ -69,7 +73,6 @@ OXTS_FIELDS = (
 )
 #: (lat deg, lon deg, alt m) of a drive's first frame (Karlsruhe, where KITTI was recorded)
 GEO_ORIGIN = (49.011, 8.4235, 112.0)
-EARTH_RADIUS = 6378137.0
 GRAVITY = 9.81
 #: KITTI's camera / LiDAR / GPS rate (Hz)
 KITTI_FRAME_RATE = 10.0
@@ -78,14 +81,6 @@ T_ENU_WORLD = np.array(
     [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
 )
 _STATUS = (0.0, 0.0, 4, 0, 4, 4, 0)  # pos_accuracy, vel_accuracy, navstat, numsats, modes
-
-
-def mercator_from_latlon(lat, lon, scale: float) -> tuple[np.ndarray, np.ndarray]:
-    """pykitti's ``pose_from_oxts_packet`` translation: ``(tx, ty)`` in metres of (lat, lon) in degrees."""
-    lat, lon = np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
-    tx = scale * lon * np.pi * EARTH_RADIUS / 180.0
-    ty = scale * EARTH_RADIUS * np.log(np.tan((90.0 + lat) * np.pi / 360.0))
-    return tx, ty
 
 
 def latlon_from_mercator(tx, ty, scale: float) -> tuple[np.ndarray, np.ndarray]:
