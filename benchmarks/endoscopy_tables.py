@@ -9,9 +9,11 @@ sequences the paper's ways (:mod:`depthstream.evaluation.endoscopy`):
   scaling (eq. 14), 150 mm cap, no crop (mm);
 * NCC per test sequence (Tables 2 and 6): each test frame against the previous frame warped
   into it with the predicted depth and pose (local 9x9 NCC; 1 = identical);
-* pose (Tables 4 and 7): ATE on 5-frame snippets after scale alignment (mm) and rotation
-  error (rad), mean and std over the snippets of all test sequences; TUM trajectories are
-  written under ``<out>/eval/<row>/``.
+* pose (Tables 4 and 7), AF-SfMLearner's protocol (``evaluate_pose.py``: the pose of frame k
+  in frame k+1, chained over 5-frame snippets): snippet ATE after first-position and scale
+  alignment (mm) and snippet RE (rad), mean and std over the snippets of all test sequences,
+  and the whole-trajectory ATE (Sim(3)-aligned RMSE, evo's ``--align --correct_scale``; mean
+  over the test sequences); TUM trajectories are written under ``<out>/eval/<row>/``.
 
 Trivial baselines (:mod:`depthstream.evaluation.baselines`) head every table: the constant
 depth (the training frames' median GT depth; with per-frame median scaling its value does
@@ -147,6 +149,8 @@ def pooled(reports: list[PoseReport]) -> dict[str, float]:
         mean = sum(w * m for w, m in zip(weights, means, strict=True)) / total
         second = sum(w * (s * s + m * m) for w, m, s in zip(weights, means, stds, strict=True)) / total
         out[f"{name}_mean"], out[f"{name}_std"] = mean, math.sqrt(max(second - mean * mean, 0.0))
+    # the whole-trajectory ATE (Sim(3)-aligned RMSE) is one number per sequence: their mean
+    out["trajectory_ate"] = sum(r.trajectory_ate for r in reports) / len(reports)
     return out
 
 
@@ -162,7 +166,8 @@ def evaluate_row(checkpoint: Path, layout: ScaredLayout, test: list[SplitEntry],
         "depth": report.accumulator.mean(),
         "ncc": ncc,
         "pose": pooled(poses),
-        "pose_per_sequence": {p.sequence: {k: getattr(p, k) for k in ("ate_mean", "ate_std", "re_mean", "re_std")}
+        "pose_per_sequence": {p.sequence: {k: getattr(p, k) for k in ("ate_mean", "ate_std", "re_mean", "re_std",
+                                                                       "trajectory_ate", "protocol")}
                               for p in poses},
         "trajectories": {p.sequence: {k: str(v) for k, v in p.paths.items()} for p in poses},
     }
@@ -234,18 +239,25 @@ def format_tables(records: list[dict], header: str) -> str:
         mean = (f"{mean_ncc(rec):.4f}" if rec.get("baseline")
                 else _mark(mean_ncc(rec), [mean_ncc(b) for b in base], lower_is_better=False))
         lines.append(f"| {name} | " + " | ".join(f"{v:.4f}" for v in values) + f" | {mean} |")
-    lines += ["", "**Pose** on 5-frame snippets of the test sequences (Tables 4, 7; ATE after scale "
-              "alignment in mm, rotation error in rad):", "",
-              "| ID | Trajectory error | Std | Rotation error | Std |", "|---|---:|---:|---:|---:|"]
+    lines += ["", "**Pose** (Tables 4, 7) under AF-SfMLearner's protocol (`evaluate_pose.py`: the pose of "
+              "frame k in frame k+1, chained over 5-frame snippets): snippet ATE after first-position and "
+              "scale alignment (mm) and snippet RE (rad), mean and std over the snippets of the test "
+              "sequences; trajectory ATE: the chained whole trajectory after a Sim(3) (Umeyama) alignment, "
+              "RMSE in mm (evo's `--align --correct_scale`), mean over the test sequences:", "",
+              "| ID | Snippet ATE | Std | Snippet RE | Std | Trajectory ATE |", "|---|---:|---:|---:|---:|---:|"]
+    def trajectory(p: dict) -> float:
+        return p.get("trajectory_ate", float("nan"))  # nan: a row cached before the column
+
     for rec in base + records:
         p = rec["eval"]["pose"]
         if rec.get("baseline"):
             lines.append(f"| {rec['row']} | {p['ate_mean']:.4f} | {p['ate_std']:.4f} | "
-                         f"{p['re_mean']:.4f} | {p['re_std']:.4f} |")
+                         f"{p['re_mean']:.4f} | {p['re_std']:.4f} | {trajectory(p):.4f} |")
             continue
         ate = _mark(p["ate_mean"], [b["eval"]["pose"]["ate_mean"] for b in base])
         re = _mark(p["re_mean"], [b["eval"]["pose"]["re_mean"] for b in base])
-        lines.append(f"| {ids[rec['row']][0]} | {ate} | {p['ate_std']:.4f} | {re} | {p['re_std']:.4f} |")
+        traj = _mark(trajectory(p), [trajectory(b["eval"]["pose"]) for b in base])
+        lines.append(f"| {ids[rec['row']][0]} | {ate} | {p['ate_std']:.4f} | {re} | {p['re_std']:.4f} | {traj} |")
     return "\n".join(lines)
 
 
@@ -271,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--keep-checkpoints", action="store_true")
     parser.add_argument("--fresh", action="store_true", help="retrain rows that have cached results")
+    parser.add_argument("--cached-only", action="store_true",
+                        help="train nothing: the tables of the baselines and the rows with cached results")
     args = parser.parse_args(argv)
     if args.quick:
         for key, value in QUICK.items():
@@ -311,6 +325,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{stem}: reusing the cached result in {cached}")
                 records.append(record)
                 continue
+        if args.cached_only:
+            print(f"{stem}: no cached result, left out (--cached-only)")
+            continue
         run_dir = out / "runs" / stem
         cfg = load_config(CONFIGS / f"{stem}.yaml", common + [f"train.out_dir={run_dir}"])
         print(f"{stem}: training ({time.time() - t0:.0f} s so far)", flush=True)
@@ -341,10 +358,12 @@ def main(argv: list[str] | None = None) -> int:
         f"Budget per row: {args.epochs} epoch(s) of {steps}, batch {args.batch}, Adam 1e-4 betas (0.9, 0.99), "
         f"frames (t-1, t, t+1), no ImageNet weights{'; overrides: ' + ', '.join(args.set) if args.set else ''}. "
         f"ID 4 is configs/{FULL}.yaml"
-        f"{'' if any(r.get('full') for r in records) or 'endo_id4' not in stems else ' (NOT identical here!)'}. "
+        f"{'' if any(r.get('full') for r in records) or 'endo_id4' not in [r['row'] for r in records] else ' (NOT identical here!)'}. "
         "The baseline rows are the constant training-median depth with the identity motion and with "
         "the constant-velocity guess; '(≤ baseline)' marks a trained value that does not beat them.",
-        f"Machine: {machine}; device {device}. Total wall time {time.time() - t0:.0f} s.",
+        f"Machine: {machine}; device {device}. "
+        + ("Rendered from cached rows (--cached-only); 'train s' is each row's own."
+           if args.cached_only else f"Total wall time {time.time() - t0:.0f} s."),
     ])
     tables = format_tables(records, header)
     print("\n" + tables)

@@ -5,7 +5,8 @@ with the same budget and prints the tables with the paper's columns: the seven E
 metrics on the KITTI stereo 2015 layout (disparity GT -> depth with each image's focal
 length and baseline, 80 m cap, no crop; :func:`depthstream.evaluation.stereo.evaluate_kitti_stereo2015`),
 KITTI 2015's own D1-all (% of GT pixels with disparity error > 3 px and > 5 %, over
-``disp_occ_0`` and ``disp_noc_0``, pixel-weighted as the devkit; not in the paper),
+``disp_occ_0`` and ``disp_noc_0``, pixel-weighted as the devkit; not in the paper) and the
+end-point error (EPE, mean |d_gt - d| in px over the same pixels),
 parameters (M, beside the paper's), peak training memory and runtime per epoch. A last
 table scores every trained model on dense ground truth (the KITTI raw test split with
 ``depth_source=dense``: the role Virtual KITTI plays in section 4.6).
@@ -58,6 +59,8 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs" / "stereo"
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+#: the KITTI 2015 devkit's numbers beside the depth metrics (``EvaluationReport.extra``)
+D1_KEYS = ("d1_all_occ", "d1_all_noc", "epe_occ", "epe_noc")
 METRIC_HEADS = ("Abs.Rel.", "Sq.Rel.", "RMSE", "Log RMSE", "δ<1.25", "δ<1.25²", "δ<1.25³")
 
 # table key -> (title, label columns, rows as (config stem, label values), post-process?)
@@ -349,6 +352,8 @@ def render_tables(
             *METRIC_HEADS,
             "D1-all occ (%)",
             "D1-all noc (%)",
+            "EPE occ (px)",
+            "EPE noc (px)",
             "Params (M)",
             "Paper params (M)",
             "Paper Abs.Rel.",
@@ -363,7 +368,7 @@ def render_tables(
             name = f"constant depth {baseline['depth']:.1f} m (training median)"
             out.append("| " + " | ".join([name] + [""] * (len(labels) - 1)
                                          + [fmt(b.get(k), 3 if k in ("rmse",) else 4) for k in METRICS]
-                                         + [fmt(baseline["kitti2015_d1"].get(k), 2) for k in ("d1_all_occ", "d1_all_noc")]
+                                         + [fmt(baseline["kitti2015_d1"].get(k), 2) for k in D1_KEYS]
                                          + ["0", "", "", "", ""]) + " |")
         for stem, label in rows:
             r = results.get(stem)
@@ -377,8 +382,7 @@ def render_tables(
                 *label,
                 abs_rel_cell(m.get("abs_rel"), reference),
                 *(fmt(m.get(k), 3 if k in ("rmse",) else 4) for k in METRICS[1:]),
-                fmt(d1.get("d1_all_occ"), 2),
-                fmt(d1.get("d1_all_noc"), 2),
+                *(fmt(d1.get(k), 2) for k in D1_KEYS),
                 f"{r['params'] / 1e6:.1f}",
                 f"{paper_params:.1f}",
                 f"{paper_abs_rel:.4f}",
@@ -471,6 +475,11 @@ def main(argv: list[str] | None = None) -> int:
         "--fresh", action="store_true", help="retrain rows whose results are cached"
     )
     parser.add_argument("--keep-checkpoints", action="store_true")
+    parser.add_argument(
+        "--cached-only",
+        action="store_true",
+        help="train nothing: print the tables from the cached rows (the others show n/a)",
+    )
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
@@ -530,7 +539,11 @@ def main(argv: list[str] | None = None) -> int:
             if result_path.is_file() and not args.fresh
             else None
         )
-        if cached is None or any(str(p) not in cached["evaluations"] for p in exp["post"]):
+        missing = cached is None or any(str(p) not in cached["evaluations"] for p in exp["post"])
+        if missing and args.cached_only:
+            print(f"[{n}/{len(experiments)}] {exp['stem']}: no cached result (n/a)", flush=True)
+            continue
+        if missing:
             spec = {
                 "config": str(exp["config"]),
                 "overrides": exp["overrides"],
@@ -554,7 +567,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         exp["result"] = cached
     for stem, tkey in stem_to_key.items():
-        results[stem] = experiments[tkey]["result"]
+        if "result" in experiments[tkey]:
+            results[stem] = experiments[tkey]["result"]
 
     memory_kind = next(iter(results.values()))["memory_kind"] if results else ""
     steps = data["train"] // args.batch_size
@@ -571,7 +585,14 @@ def main(argv: list[str] | None = None) -> int:
         f"{data['kitti2015']} KITTI-2015-layout images, {data['test']} dense-GT frames).",
         f"Budget per row: {args.epochs} epoch(s) x {steps} steps at batch {args.batch_size}, "
         f"lr {args.lr or 1e-4 * args.batch_size / 8:g}, device {device}; memory = {memory_kind}. "
-        f"Distinct trainings: {len(experiments)}. Total wall time: {time.time() - started:.0f} s.",
+        f"Distinct trainings: {len(experiments)} ({len({r['config'] for r in results.values()})} with results). "
+        + ("Rendered from cached rows (--cached-only)." if args.cached_only
+           else f"Total wall time: {time.time() - started:.0f} s."),
+        "Protocol of every table (`STEREO_EVAL`): the KITTI 2015 layout's `disp_noc_0` turned into depth "
+        "with each image's focal length and baseline, every pixel with GT (gt > 0), prediction clamped to "
+        "1e-3..80 m, no crop, no median scaling; D1-all and EPE over `disp_occ_0` / `disp_noc_0` summed over "
+        "the images as the KITTI 2015 devkit does. The dense table: the same on the test drive's dense "
+        "`proj_depth`.",
         "",
     ]
     baseline = constant_baseline(out / "data")
