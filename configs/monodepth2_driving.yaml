@@ -34,7 +34,7 @@ optim:
   betas: [0.9, 0.999]
   schedule: step
   step_start: 15
-  step_size: 1000
+  step_size: none  # one drop at step_start, none after
   lr_decay: 0.1
 train:
   epochs: 20

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from depthstream.config import ConfigError, ModelConfig, from_dict
+from depthstream.config import ConfigError, ModelConfig, check_part_args, from_dict
 from depthstream.models.registry import BOTTLENECKS, DECODERS, ENCODERS, lookup
 
 
@@ -153,19 +154,34 @@ class DepthNet(nn.Module):
 
 
 def _build_part(
-    table: dict, kind: str, name: str, field: str, args_field: str, **kwargs: Any
+    table: dict, kind: str, name: str, field: str, args_field: str, args: dict[str, Any], **injected: Any
 ) -> nn.Module:
-    """Look ``name`` up in ``table`` and call its builder; config mistakes become ConfigError."""
+    """Look ``name`` up in ``table`` and call its builder with ``args`` (the config's ``*_args``
+    map, checked against the part's dataclass by :func:`~depthstream.config.check_part_args`)
+    and the ``injected`` arguments (``pretrained``, ``in_channels``, ``num_scales``).
+
+    Config mistakes become :class:`ConfigError` naming the field: an unknown name, an argument
+    the part's dataclass does not list, an argument set the builder's signature cannot bind,
+    and a ``ValueError`` the builder raises about a value. Any other error raised inside the
+    builder (a ``TypeError`` from a bug in a constructor included) surfaces as itself.
+    """
     try:
         builder = lookup(table, kind, name)
     except KeyError as err:
         raise ConfigError(f"config field '{field}': {err.args[0]}") from None
+    args = check_part_args(kind, name, args, args_field)
+    taken = sorted(set(args) & set(injected))
+    if taken:
+        raise ConfigError(f"config field '{args_field}.{taken[0]}' is set by depthstream itself; remove it.")
+    kwargs = {**injected, **args}
+    try:
+        inspect.signature(builder).bind(**kwargs)
+    except TypeError as err:
+        raise ConfigError(f"config field '{args_field}' does not fit {kind} '{name}': {err}.") from None
     try:
         return builder(**kwargs)
-    except TypeError as err:
-        raise ConfigError(
-            f"config field '{args_field}' does not fit {kind} '{name}': {err}."
-        ) from None
+    except ConfigError:
+        raise
     except ValueError as err:
         raise ConfigError(f"config field '{args_field}' ({kind} '{name}'): {err}") from None
 
@@ -182,34 +198,17 @@ def build_depth_net(model_cfg: ModelConfig) -> DepthNet:
         ConfigError: an unknown part name or arguments a part does not accept.
         FileNotFoundError: pretrained weights that are not on disk.
     """
-    encoder_args = dict(getattr(model_cfg, "encoder_args", None) or {})
     encoder = _build_part(
-        ENCODERS,
-        "encoder",
-        model_cfg.encoder,
-        "model.encoder",
-        "model.encoder_args",
-        pretrained=model_cfg.pretrained,
-        **encoder_args,
+        ENCODERS, "encoder", model_cfg.encoder, "model.encoder", "model.encoder_args",
+        dict(getattr(model_cfg, "encoder_args", None) or {}), pretrained=model_cfg.pretrained,
     )
     bottleneck = _build_part(
-        BOTTLENECKS,
-        "bottleneck",
-        model_cfg.bottleneck,
-        "model.bottleneck",
-        "model.bottleneck_args",
-        in_channels=list(encoder.num_ch_enc),
-        **model_cfg.bottleneck_args,
+        BOTTLENECKS, "bottleneck", model_cfg.bottleneck, "model.bottleneck", "model.bottleneck_args",
+        model_cfg.bottleneck_args, in_channels=list(encoder.num_ch_enc),
     )
-    decoder_args = {"num_scales": model_cfg.num_scales, **model_cfg.decoder_args}
     decoder = _build_part(
-        DECODERS,
-        "decoder",
-        model_cfg.decoder,
-        "model.decoder",
-        "model.decoder_args",
-        in_channels=list(bottleneck.out_channels),
-        **decoder_args,
+        DECODERS, "decoder", model_cfg.decoder, "model.decoder", "model.decoder_args",
+        model_cfg.decoder_args, in_channels=list(bottleneck.out_channels), num_scales=model_cfg.num_scales,
     )
     return DepthNet(
         encoder, bottleneck, decoder, model_cfg.min_depth, model_cfg.max_depth, model_cfg

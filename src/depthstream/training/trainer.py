@@ -102,6 +102,7 @@ def lr_factor(epoch: int, cfg: OptimConfig) -> float:
     * ``exponential``: ``lr_decay ** epoch`` (the recurrent paper: 0.96 per epoch);
     * ``step``: 1 before ``step_start``, then ``lr_decay`` more every ``step_size`` epochs
       (the stereo paper: constant 30 epochs then halved every 10 → start 30, size 10, 0.5);
+      ``step_size`` none: one drop at ``step_start`` (monodepth2: ×0.1 after 15 epochs);
     * ``constant``: 1.
     """
     if cfg.schedule == "exponential":
@@ -109,7 +110,8 @@ def lr_factor(epoch: int, cfg: OptimConfig) -> float:
     if cfg.schedule == "step":
         if epoch < cfg.step_start:
             return 1.0
-        return cfg.lr_decay ** ((epoch - cfg.step_start) // cfg.step_size + 1)
+        drops = 1 if cfg.step_size is None else (epoch - cfg.step_start) // cfg.step_size + 1
+        return cfg.lr_decay**drops
     return 1.0
 
 
