@@ -2,8 +2,11 @@
 
 A config is a tree of dataclasses (:class:`ExperimentConfig` at the root). YAML files
 hold any subset of its fields; ``key=value`` overrides address nested fields with dots
-(``optim.lr=2e-4``). Everything is validated before any work starts: an unknown key or a
-value of the wrong type raises :class:`ConfigError` with one sentence naming the field.
+(``optim.lr=2e-4``). ``objective`` is one dataclass per paradigm (:data:`OBJECTIVE_CONFIGS`,
+picked by ``objective.name``), and every ``*_args`` map is checked against the dataclass of
+the part it configures (:data:`PART_ARGS`). Everything is validated before any work starts:
+an unknown key or a value of the wrong type raises :class:`ConfigError` with one sentence
+naming the file or override and the field.
 
 Plain dataclasses + PyYAML rather than omegaconf: the tree is small, and errors must
 name the field in words a user understands.
