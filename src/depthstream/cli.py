@@ -238,6 +238,7 @@ def _evaluation_protocol(args: argparse.Namespace):
     formats, median scaling as the checkpoint's objective asks unless told."""
     from depthstream.config import EvalConfig
     from depthstream.data.formats import open_layout
+    from depthstream.data.formats.scared import SCARED_MAX_DEPTH
     from depthstream.evaluation.runner import PROTOCOLS, median_scaling_default, protocol_summary
     from depthstream.training.checkpoint import load_checkpoint
 
@@ -255,7 +256,7 @@ def _evaluation_protocol(args: argparse.Namespace):
         median = median_scaling_default(load_checkpoint(args.checkpoint))
     cfg = EvalConfig(
         min_depth=args.min_depth,
-        max_depth=args.max_depth if args.max_depth is not None else (150.0 if scared else 80.0),
+        max_depth=args.max_depth if args.max_depth is not None else (SCARED_MAX_DEPTH if scared else 80.0),
         crop=args.crop or protocol["crop"],
         median_scaling=median or scared,
         post_process=args.post_process,

@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.data import Dataset
 
+from depthstream.core.images import image_to_tensor, resize_antialiased
 from depthstream.data import sample as S
 from depthstream.data.augment import DEPTH_RIGHT, Augmenter
 from depthstream.data.formats.base import DataFormatError, SequenceLayout, SplitEntry
@@ -48,13 +49,7 @@ from depthstream.geometry import invert_transform, scale_intrinsics
 
 def resize_image(image: np.ndarray, height: int, width: int) -> Tensor:
     """``(H0, W0, 3)`` uint8 RGB → ``(3, H, W)`` float32 in [0, 1], bilinear with antialiasing."""
-    if image.ndim != 3 or image.shape[2] != 3:
-        raise ValueError(f"expected an (H, W, 3) RGB image, got shape {image.shape}.")
-    t = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
-    if t.shape[1:] == (height, width):
-        return t
-    t = F.interpolate(t[None], size=(height, width), mode="bilinear", align_corners=False, antialias=True)[0]
-    return t.clamp_(0.0, 1.0)
+    return resize_antialiased(image_to_tensor(image)[None], (height, width), clamp=True)[0]
 
 
 def resize_depth(depth: np.ndarray, height: int, width: int) -> Tensor:

@@ -36,7 +36,12 @@ import numpy as np
 import torch
 
 from depthstream.config import EvalConfig
+from depthstream.core.images import image_to_tensor
 from depthstream.data.formats.base import SequenceLayout, SplitEntry
+from depthstream.data.formats.scared import (  # the paper's range (mm)
+    SCARED_MAX_DEPTH,
+    SCARED_MIN_DEPTH,
+)
 from depthstream.evaluation.ncc import ncc
 from depthstream.evaluation.runner import EvaluationReport, evaluate_offline
 from depthstream.evaluation.trajectory import (
@@ -52,9 +57,6 @@ from depthstream.geometry import invert_transform, warp_by_depth_pose
 DepthFn = Callable[[np.ndarray], np.ndarray]
 PoseFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
-#: the paper's SCARED depth protocol: median scaling, 150 mm cap, no crop
-SCARED_MIN_DEPTH = 1e-3
-SCARED_MAX_DEPTH = 150.0
 #: local NCC window (VoxelMorph's default, refs. [41, 42] of the paper)
 NCC_WINDOW = 9
 
@@ -90,7 +92,7 @@ def evaluate_depth_scared(
 
 
 def _image_tensor(image: np.ndarray) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].double() / 255.0
+    return image_to_tensor(image, torch.float64)[None]
 
 
 def synthesise_target(

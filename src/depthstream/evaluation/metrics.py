@@ -100,6 +100,8 @@ def eigen_crop_mask(h: int, w: int) -> np.ndarray:
 
 
 def _resolve_crop(crop: Any, h: int, w: int) -> np.ndarray | None:
+    """The one place a crop is resolved: a name (``garg``, ``eigen``, ``none``/None) or an
+    ``(h, w)`` mask → ``(h, w)`` bool mask, or None for no crop."""
     if crop is None or (isinstance(crop, str) and crop == "none"):
         return None
     if isinstance(crop, str):

@@ -34,8 +34,6 @@ from depthstream.evaluation.metrics import (
     MetricsAccumulator,
     NoValidDepthError,
     compute_depth_metrics,
-    eigen_crop_mask,
-    garg_crop_mask,
     resize_prediction,
 )
 
@@ -80,15 +78,6 @@ def protocol_summary(cfg: EvalConfig, name: str = "", **details: object) -> dict
     return out
 
 
-def crop_mask(name: str, height: int, width: int) -> np.ndarray | None:
-    """The named evaluation crop (``garg``, ``eigen`` or ``none``) as a boolean mask."""
-    if name == "garg":
-        return garg_crop_mask(height, width)
-    if name == "eigen":
-        return eigen_crop_mask(height, width)
-    return None
-
-
 @dataclass
 class EvaluationReport:
     """Metrics of one evaluation and where they were written."""
@@ -128,7 +117,7 @@ def _score(
     try:
         metrics = compute_depth_metrics(
             pred, gt, min_depth=cfg.min_depth, max_depth=cfg.max_depth, median_scaling=cfg.median_scaling,
-            crop=crop_mask(cfg.crop, *gt.shape), gt_mask=cfg.gt_mask,
+            crop=cfg.crop, gt_mask=cfg.gt_mask,
         )
     except NoValidDepthError:
         return None

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from PIL import Image
 
 from depthstream.config import ConfigError, from_dict
+from depthstream.core.images import resize_antialiased
 from depthstream.inference.predictor import to_tensor_image
 from depthstream.models.pose import PoseNet
 from depthstream.training.checkpoint import load_checkpoint
@@ -90,11 +90,7 @@ class PosePredictor:
         return cls(net, (size[0], size[1]), POSE_ORDER[cfg.objective.name], device=device)
 
     def _prepare(self, image: ImageLike) -> torch.Tensor:
-        x = to_tensor_image(image).to(self.device)
-        if tuple(x.shape[-2:]) != self.input_size:
-            x = F.interpolate(x, size=self.input_size, mode="bilinear", align_corners=False, antialias=True)
-            x = x.clamp(0.0, 1.0)
-        return x
+        return resize_antialiased(to_tensor_image(image).to(self.device), self.input_size, clamp=True)
 
     @torch.inference_mode()
     def relative_pose(self, prev_rgb: ImageLike, rgb: ImageLike) -> np.ndarray:

@@ -26,6 +26,8 @@ import torch
 import torch.nn.functional as F
 from PIL import Image
 
+from depthstream.core.images import image_to_tensor, rgb_array
+from depthstream.core.images import resize_antialiased as resize_to_network
 from depthstream.inference.postprocess import predict_with_flip
 from depthstream.losses.stereo import disparity_to_depth
 from depthstream.models.depth_net import DepthNet
@@ -37,24 +39,12 @@ VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm")
 
 
 def to_tensor_image(image: np.ndarray | Image.Image | torch.Tensor) -> torch.Tensor:
-    """``(H, W, 3)`` uint8 / PIL / ``(3, H, W)`` float tensor → ``(1, 3, H, W)`` float in [0, 1]."""
+    """``(H, W, 3)`` / ``(H, W)`` / ``(H, W, 4)`` array, PIL image, ``(3, H, W)`` tensor →
+    ``(1, 3, H, W)`` float in [0, 1] (:func:`depthstream.core.images.image_to_tensor`);
+    a ``(B, 3, H, W)`` tensor is only cast to float."""
     if isinstance(image, torch.Tensor):
-        x = image.float()
-        if x.dim() == 3:
-            x = x.unsqueeze(0)
-        return x
-    if isinstance(image, Image.Image):
-        image = np.asarray(image.convert("RGB"))
-    array = np.asarray(image)
-    if array.ndim == 2:
-        array = np.repeat(array[..., None], 3, axis=2)
-    if array.ndim != 3 or array.shape[2] not in (3, 4):
-        raise ValueError(f"expected an RGB image of shape (H, W, 3), got {array.shape}.")
-    array = array[..., :3]
-    x = torch.from_numpy(np.array(array, copy=True)).permute(2, 0, 1).float()
-    if array.dtype == np.uint8:
-        x = x / 255.0
-    return x.unsqueeze(0)
+        return image.float() if image.dim() == 4 else image_to_tensor(image)[None]
+    return image_to_tensor(rgb_array(image))[None]
 
 
 def file_sha256(path: str | Path) -> str:
@@ -64,14 +54,6 @@ def file_sha256(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
-
-
-def resize_to_network(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """``(B, 3, H, W)`` images resized to the network's ``size`` (bilinear, antialiased when
-    shrinking); returned as they are when they already have it."""
-    if tuple(images.shape[-2:]) == tuple(size):
-        return images
-    return F.interpolate(images, size=size, mode="bilinear", align_corners=False, antialias=True)
 
 
 def resize_to_image(maps: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:

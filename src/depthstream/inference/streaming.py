@@ -17,36 +17,12 @@ import torch
 from PIL import Image
 from torch import Tensor, nn
 
+from depthstream.core.images import image_to_tensor as frame_to_tensor  # (3, H, W) float in [0, 1]
 from depthstream.inference.predictor import resize_to_image, resize_to_network
 from depthstream.models.sequence import forward_clip  # noqa: F401  (re-exported: the loop Streamer must equal)
 
 # the encoder's total stride: the decoder's skip levels need sizes divisible by it
 SIZE_MULTIPLE = 32
-
-
-def frame_to_tensor(frame: np.ndarray | Image.Image | Tensor) -> Tensor:
-    """An RGB frame as a float32 ``(3, H, W)`` tensor in [0, 1].
-
-    Accepts a ``(H, W, 3)`` uint8 numpy array (or float in [0, 1]), a PIL image (converted
-    to RGB), or a ``(3, H, W)`` tensor (float in [0, 1], or uint8).
-    """
-    if isinstance(frame, Image.Image):
-        frame = np.asarray(frame.convert("RGB"))
-    if isinstance(frame, np.ndarray):
-        if frame.ndim != 3 or frame.shape[2] != 3:
-            raise ValueError(f"a numpy frame must have shape (H, W, 3), got {frame.shape}.")
-        tensor = torch.from_numpy(np.ascontiguousarray(frame)).permute(2, 0, 1)
-    elif isinstance(frame, Tensor):
-        if frame.dim() != 3 or frame.shape[0] != 3:
-            raise ValueError(f"a tensor frame must have shape (3, H, W), got {tuple(frame.shape)}.")
-        tensor = frame
-    else:
-        raise ValueError(
-            f"a frame must be a numpy array, a PIL image or a tensor, got {type(frame).__name__}."
-        )
-    if tensor.dtype == torch.uint8:
-        return tensor.float() / 255.0
-    return tensor.float()
 
 
 class Streamer:

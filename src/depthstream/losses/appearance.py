@@ -20,21 +20,11 @@ from __future__ import annotations
 import torch.nn.functional as F
 from torch import Tensor
 
+from depthstream.losses.masked import masked_mean  # Σ M x / (Σ M + 1e-7), AF-SfMLearner's form
 from depthstream.losses.smoothness import image_gradients
 
 #: ``(λ1, λ2, λ3)`` of eq. 7 for ``(l_rs, l_ax, l_es)`` (paper, "Training parameter").
 ENDO_LAMBDAS: tuple[float, float, float] = (0.1, 0.01, 0.001)
-
-
-def masked_mean(x: Tensor, mask: Tensor | None = None, eps: float = 1e-7) -> Tensor:
-    """Mean of ``x`` ``(B, 1, H, W)`` over the pixels where ``mask`` ``(B, 1, H, W)`` is 1.
-
-    ``(x · M).sum() / M.sum()`` (AF-SfMLearner); the plain mean when ``mask`` is ``None``.
-    """
-    if mask is None:
-        return x.mean()
-    mask = mask.detach()
-    return (x * mask).sum() / (mask.sum() + eps)
 
 
 def residual_smoothness(

@@ -28,6 +28,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+# the image pyramid monodepth2 builds with ``transforms.Resize`` for each scale's smoothness term
+from depthstream.core.images import resize_antialiased as resize_image
 from depthstream.geometry import warp_by_depth_pose
 from depthstream.losses.appearance import (
     ENDO_LAMBDAS,
@@ -40,17 +42,6 @@ from depthstream.losses.smoothness import edge_aware_smoothness
 from depthstream.models.appearance import calibrate_brightness
 from depthstream.models.depth_net import disp_to_depth
 from depthstream.models.flow import register
-
-
-def resize_image(image: Tensor, size: tuple[int, int]) -> Tensor:
-    """``image`` ``(B, C, H, W)`` resized to ``size`` with antialiased bilinear filtering.
-
-    The image pyramid that monodepth2 builds with ``transforms.Resize`` for the smoothness
-    term of each scale.
-    """
-    if tuple(image.shape[-2:]) == tuple(size):
-        return image
-    return F.interpolate(image, size=size, mode="bilinear", align_corners=False, antialias=True)
 
 
 def full_resolution_depth(

@@ -5,7 +5,8 @@ pixels with valid ground truth (binary mask ``M``, following Ma & Karaman 2018) 
 ``0.001 ×`` the edge-aware smoothness of mean-normalised inverse depth (eq. 2). L2 and the
 reverse Huber (berHu, Laina et al. 2016) are the alternatives the paper discusses.
 
-The masked means are written with ``torch.where`` sums (not boolean indexing), so they need
+The masked means are :func:`~depthstream.losses.masked.masked_mean`'s selecting form (``eps=None``:
+``torch.where`` sums, not boolean indexing), so they need
 no host-device synchronisation and give 0, not NaN, for a batch without valid pixels.
 """
 
@@ -17,14 +18,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from depthstream.core.images import resize_antialiased
+from depthstream.losses.masked import masked_mean
 from depthstream.losses.smoothness import edge_aware_smoothness
-
-
-def _masked_mean(values: Tensor, mask: Tensor) -> Tensor:
-    """Mean of ``values`` where ``mask``; non-finite values outside the mask do not leak in."""
-    mask = mask.bool()
-    total = torch.where(mask, values, values.new_zeros(())).sum()
-    return total / mask.sum().clamp_min(1).to(values.dtype)
 
 
 def _check(pred: Tensor, gt: Tensor, mask: Tensor) -> None:
@@ -48,7 +44,7 @@ def masked_l1(pred: Tensor, gt: Tensor, mask: Tensor) -> Tensor:
         scalar; 0 when no pixel is valid.
     """
     _check(pred, gt, mask)
-    return _masked_mean((pred - gt).abs(), mask)
+    return masked_mean((pred - gt).abs(), mask, eps=None)
 
 
 def masked_l2(pred: Tensor, gt: Tensor, mask: Tensor) -> Tensor:
@@ -57,7 +53,7 @@ def masked_l2(pred: Tensor, gt: Tensor, mask: Tensor) -> Tensor:
     Args, returns: as :func:`masked_l1`.
     """
     _check(pred, gt, mask)
-    return _masked_mean((pred - gt) ** 2, mask)
+    return masked_mean((pred - gt) ** 2, mask, eps=None)
 
 
 def masked_berhu(pred: Tensor, gt: Tensor, mask: Tensor, threshold: float = 0.2) -> Tensor:
@@ -80,7 +76,7 @@ def masked_berhu(pred: Tensor, gt: Tensor, mask: Tensor, threshold: float = 0.2)
     r = torch.where(mask.bool(), (pred - gt).abs(), pred.new_zeros(()))
     c = (threshold * r.amax()).detach()
     quadratic = (r**2 + c**2) / (2 * c).clamp_min(torch.finfo(r.dtype).tiny)
-    return _masked_mean(torch.where(r <= c, r, quadratic), mask)
+    return masked_mean(torch.where(r <= c, r, quadratic), mask, eps=None)
 
 
 DEPTH_LOSSES: dict[str, Callable[[Tensor, Tensor, Tensor], Tensor]] = {
@@ -140,15 +136,7 @@ def supervised_depth_loss(
             full = F.interpolate(depth, size=gt.shape[-2:], mode=upsample_mode, align_corners=align)
         depth_terms.append(depth_fn(full, gt, valid))
         if smoothness_weight != 0:
-            img = image
-            if image.shape[-2:] != depth.shape[-2:]:
-                img = F.interpolate(
-                    image,
-                    size=depth.shape[-2:],
-                    mode="bilinear",
-                    align_corners=False,
-                    antialias=True,
-                )
+            img = resize_antialiased(image, tuple(depth.shape[-2:]))
             smooth_terms.append(edge_aware_smoothness(1.0 / depth, img) / 2**s)
     depth_loss = torch.stack(depth_terms).mean()
     smoothness = torch.stack(smooth_terms).mean() if smooth_terms else depth_loss.new_zeros(())

@@ -20,6 +20,8 @@ import numpy as np
 import torch
 from PIL import Image
 
+from depthstream.core.images import image_to_tensor
+
 
 def _to_numpy_2d(array: Any, name: str) -> np.ndarray:
     if isinstance(array, torch.Tensor):
@@ -276,4 +278,4 @@ def tensorboard_panel(image: Any, pred_depth: Any, gt_depth: Any | None = None) 
         gt = _to_numpy_2d(gt_depth, "gt_depth")
         rows += [colorize_depth(gt, vmin=vmin, vmax=vmax), error_map(pred, gt)]
     panel = side_by_side(rows, vertical=True)
-    return torch.from_numpy(panel).permute(2, 0, 1).float() / 255.0
+    return image_to_tensor(panel)

@@ -60,6 +60,12 @@ from depthstream.data.formats.base import DataFormatError, SplitEntry, StereoRig
 
 #: AF-SfMLearner's ``SCAREDDataset.K``, normalised by the image width (row 0) and height (row 1).
 AF_SFMLEARNER_K = np.array([[0.82, 0.0, 0.5], [0.0, 1.02, 0.5], [0.0, 0.0, 1.0]])
+#: SCARED's native image size ``(H, W)`` (its 1280 x 1024 endoscope frames)
+SCARED_SIZE = (1024, 1280)
+#: the depth evaluation range (mm) of AF-SfMLearner's ``evaluate_depth.py`` (``MIN_DEPTH = 1e-3``,
+#: ``MAX_DEPTH = 150``) that the endoscopic paper's Tables 3 and 5 use
+SCARED_MIN_DEPTH = 1e-3
+SCARED_MAX_DEPTH = 150.0
 CALIBRATION_FILE = "endoscope_calibration.yaml"
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 _IMAGE_DIR = {"l": "image_02", "r": "image_03"}

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from depthstream.data.formats.scared import SCARED_SIZE
 from depthstream.data.synth.textures import (
     TextureAtlas,
     noise_texture,
@@ -42,7 +43,6 @@ from depthstream.data.synth.textures import (
 
 #: SCARED-like intrinsics at ``(1024, 1280)``: fx = fy ≈ 1035 px, principal point at the centre.
 SCARED_K = np.array([[1035.0, 0.0, 639.5], [0.0, 1035.0, 511.5], [0.0, 0.0, 1.0]])
-SCARED_SIZE = (1024, 1280)
 TEXTURE_SIZE = 256
 _FOLD_POWER = 6
 

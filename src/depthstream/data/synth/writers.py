@@ -35,6 +35,7 @@ from PIL import Image
 
 from depthstream.data.formats.base import SplitEntry
 from depthstream.data.formats.kitti_raw import DEVKIT_PIXEL_OFFSET, read_kitti_calib
+from depthstream.data.formats.scared import CALIBRATION_FILE
 from depthstream.data.synth.oxts import (
     KITTI_FRAME_RATE,
     T_ENU_WORLD,
@@ -420,7 +421,7 @@ def write_scared(root: str | Path, dataset: int, keyframe: int, seq, first_numbe
     baseline = float(seq.baseline) if seq.baseline is not None else 0.0
     R, T = np.eye(3), np.array([[-baseline], [0.0], [0.0]])
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "endoscope_calibration.yaml").write_text(
+    (folder / CALIBRATION_FILE).write_text(
         _opencv_yaml(
             {"M1": K, "D1": np.zeros((1, 5)), "M2": K, "D2": np.zeros((1, 5)), "R": R, "T": T}
         )
