@@ -49,7 +49,17 @@ from pathlib import Path
 
 import torch
 
-from depthstream.config import ExperimentConfig, load_config, to_dict
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import (  # noqa: E402  (sibling module)
+    add_run_options,
+    apply_quick,
+    cached_record,
+    render_once,
+    select_rows,
+    train_seconds,
+    write_tables,
+)
+from depthstream.config import ExperimentConfig, load_config, to_dict  # noqa: E402
 from depthstream.data.formats.base import SplitEntry
 from depthstream.data.formats.scared import ScaredLayout
 from depthstream.evaluation.baselines import (
@@ -92,22 +102,7 @@ QUICK = {"sequences": 4, "frames": 6, "height": 64, "width": 64, "epochs": 1, "s
 
 def render_data(root: Path, sequences: int, frames: int, height: int, width: int, seed: int) -> dict:
     """Render the synthetic endoscopy set into ``root`` once; a later call with the same sizes reuses it."""
-    from depthstream.data.synth import synthesize
-
-    spec = {"scene": "endoscopy", "sequences": sequences, "frames": frames, "height": height,
-            "width": width, "seed": seed}
-    stamp = root / "tables_data.json"
-    if stamp.is_file():
-        if json.loads(stamp.read_text()) != spec:
-            raise ValueError(f"'{root}' holds another synthetic set ({stamp.read_text().strip()}); "
-                             "choose another --out or delete it.")
-        print(f"reusing the synthetic endoscopy set in {root}")
-        return spec
-    print(f"rendering {sequences} synthetic endoscopy sequences x {frames} frames at {height}x{width} into {root}")
-    synthesize(scene="endoscopy", out=root, sequences=sequences, frames=frames, height=height, width=width,
-               seed=seed, progress=True)
-    stamp.write_text(json.dumps(spec))
-    return spec
+    return render_once(root, "tables_data.json", "endoscopy", sequences, frames, height, width, seed)
 
 
 def write_splits(layout: ScaredLayout, split_dir: Path, test_sequences: int) -> dict[str, list[SplitEntry]]:
@@ -196,10 +191,6 @@ def _mark(value: float, baselines: list[float], lower_is_better: bool = True, di
     return f"{value:.{digits}f}" + ("" if beats(value, best, lower_is_better) else " (≤ baseline)")
 
 
-def _train_seconds(run_dir: Path) -> float:
-    return float(sum(r.get("seconds", 0.0) for r in json.loads((run_dir / "metrics.json").read_text())))
-
-
 def format_tables(records: list[dict], header: str) -> str:
     """The depth (Tables 3/5), NCC (Tables 2/6) and pose (Tables 4/7) tables as markdown."""
     ids = {stem: (i, att, inter, p_abs, p_a1) for stem, i, att, inter, p_abs, p_a1 in ROWS}
@@ -267,20 +258,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rows", default="", help="comma-separated config stems (default: every row)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="config override for every row (repeatable), e.g. --set optim.lr=2e-4")
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--keep-checkpoints", action="store_true")
-    parser.add_argument("--fresh", action="store_true", help="retrain rows that have cached results")
+    add_run_options(parser)
     args = parser.parse_args(argv)
-    if args.quick:
-        for key, value in QUICK.items():
-            if parser.get_default(key) == getattr(args, key):
-                setattr(args, key, value)
-    stems = [s.strip() for s in args.rows.split(",") if s.strip()] or [r[0] for r in ROWS]
-    unknown = sorted(set(stems) - {r[0] for r in ROWS})
-    if unknown:
-        parser.error(f"unknown rows {', '.join(unknown)}; choose from {', '.join(r[0] for r in ROWS)}.")
-    stems = [r[0] for r in ROWS if r[0] in stems]
+    apply_quick(parser, args, QUICK)
+    stems = select_rows(parser, args.rows, [r[0] for r in ROWS])
     if args.threads:
         torch.set_num_threads(args.threads)
     device = str(select_device(args.device))
@@ -305,12 +286,10 @@ def main(argv: list[str] | None = None) -> int:
     records = evaluate_baselines(layout, splits)
     for stem in stems:
         cached = results_dir / f"{stem}.json"
-        if cached.is_file() and not args.fresh:
-            record = json.loads(cached.read_text())
-            if record.get("settings") == settings:
-                print(f"{stem}: reusing the cached result in {cached}")
-                records.append(record)
-                continue
+        record = cached_record(cached, args.fresh, settings)
+        if record is not None:
+            records.append(record)
+            continue
         run_dir = out / "runs" / stem
         cfg = load_config(CONFIGS / f"{stem}.yaml", common + [f"train.out_dir={run_dir}"])
         print(f"{stem}: training ({time.time() - t0:.0f} s so far)", flush=True)
@@ -322,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.keep_checkpoints:
             best.unlink(missing_ok=True)
         record = {"row": stem, "full": experiment_key(cfg) == full_key, "eval": evaluation,
-                  "train_seconds": _train_seconds(run_dir), "wall_seconds": time.time() - t_row,
+                  "train_seconds": train_seconds(run_dir), "wall_seconds": time.time() - t_row,
                   "settings": settings}
         cached.write_text(json.dumps(record, indent=2))
         m = evaluation["depth"]
@@ -348,9 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     ])
     tables = format_tables(records, header)
     print("\n" + tables)
-    (out / "tables.md").write_text(tables + "\n")
-    (out / "tables.json").write_text(json.dumps(records, indent=2))
-    print(f"\nwritten to {out / 'tables.md'} and {out / 'tables.json'}")
+    write_tables(out, "tables", tables, records)
     return 0
 
 

@@ -48,9 +48,18 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_depth_net import machine_description  # noqa: E402  (sibling script)
+from _common import (  # noqa: E402  (sibling module)
+    add_run_options,
+    apply_quick,
+    cached_record,
+    render_once,
+    select_rows,
+    train_seconds,
+    write_tables,
+)
 from depthstream.config import ExperimentConfig, load_config  # noqa: E402
 from depthstream.evaluation.metrics import METRIC_NAMES  # noqa: E402
+from depthstream.inference.speed import machine_description  # noqa: E402
 from depthstream.training.run import train_experiment  # noqa: E402
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "recurrent"
@@ -104,24 +113,8 @@ def train_stage2(cfg: ExperimentConfig) -> Path:
 
 def render_data(root: Path, sequences: int, frames: int, height: int, width: int, seed: int) -> dict:
     """Render the synthetic driving set into ``root`` once; a later call with the same sizes reuses it."""
-    from depthstream.data.synth import synthesize
-
-    spec = {"scene": "driving", "sequences": sequences, "frames": frames, "height": height,
-            "width": width, "seed": seed, "depth": "proj_depth (dense)"}
-    stamp = root / "table1_data.json"
-    if stamp.is_file():
-        if json.loads(stamp.read_text()) != spec:
-            raise ValueError(
-                f"'{root}' holds another synthetic set ({stamp.read_text().strip()}); "
-                "choose another --out or delete it."
-            )
-        print(f"reusing the synthetic driving set in {root}")
-        return spec
-    print(f"rendering {sequences} synthetic driving sequences x {frames} frames at {height}x{width} into {root}")
-    synthesize(scene="driving", out=root, sequences=sequences, frames=frames, height=height, width=width,
-               seed=seed, velodyne=False, progress=True)
-    stamp.write_text(json.dumps(spec))
-    return spec
+    return render_once(root, "table1_data.json", "driving", sequences, frames, height, width, seed,
+                       spec_extra={"depth": "proj_depth (dense)"}, velodyne=False)
 
 
 def evaluate_online_cli(checkpoint: Path, data_root: Path, out_dir: Path, device: str) -> dict[str, float]:
@@ -136,11 +129,6 @@ def evaluate_online_cli(checkpoint: Path, data_root: Path, out_dir: Path, device
     if code != 0:
         raise RuntimeError(f"depthstream {' '.join(argv)} failed:\n{captured.getvalue()}")
     return json.loads((out_dir / "metrics.json").read_text())["all"]
-
-
-def _train_seconds(run_dir: Path) -> float:
-    history = json.loads((run_dir / "metrics.json").read_text())
-    return float(sum(r.get("seconds", 0.0) for r in history))
 
 
 def _tidy(run_dir: Path, keep_best: bool) -> None:
@@ -181,12 +169,12 @@ def run_row(
         overrides.append(f"model.init_from={baseline_ckpt}")
     t0 = time.time()
     train_experiment(load_config(config, overrides))
-    seconds = _train_seconds(run_dir)
+    seconds = train_seconds(run_dir)
     final = run_dir / "best.pt"
     if stage2 > 0:
         stage2_dir = out / "runs" / f"{stem}_stage2"
         train_stage2(load_config(config, overrides + stage2_overrides(final, stage2_dir, stage2)))
-        seconds += _train_seconds(stage2_dir)
+        seconds += train_seconds(stage2_dir)
         _tidy(run_dir, keep_best=args.keep_checkpoints)
         final = stage2_dir / "best.pt"
         run_dir = stage2_dir
@@ -233,24 +221,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frame-batch", type=int, default=24, help="baseline frames per batch (paper: 24)")
     parser.add_argument("--lr", type=float, default=None, help="learning rate of every row (default: the configs' 1e-4)")
     parser.add_argument("--rows", default="", help="comma-separated config stems (default: every row)")
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--keep-checkpoints", action="store_true")
-    parser.add_argument("--fresh", action="store_true", help="retrain rows that have cached results")
+    add_run_options(parser)
     args = parser.parse_args(argv)
-    if args.quick:
-        for key, value in QUICK.items():
-            if parser.get_default(key) == getattr(args, key):
-                setattr(args, key, value)
+    apply_quick(parser, args, QUICK)
     if args.stage2_epochs is None:
         args.stage2_epochs = args.epochs // 2
     if not 0 <= args.stage2_epochs < args.epochs:
         parser.error("--stage2-epochs must be at least 0 and below --epochs.")
-    stems = [s.strip() for s in args.rows.split(",") if s.strip()] or [stem for stem, _, _ in ROWS]
-    unknown = sorted(set(stems) - {stem for stem, _, _ in ROWS})
-    if unknown:
-        parser.error(f"unknown rows {', '.join(unknown)}; choose from {', '.join(s for s, _, _ in ROWS)}.")
-    stems = [stem for stem, _, _ in ROWS if stem in stems]  # the paper's order, baseline first
+    stems = select_rows(parser, args.rows, [stem for stem, _, _ in ROWS])  # the paper's order, baseline first
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -274,14 +252,12 @@ def main(argv: list[str] | None = None) -> int:
     for stem in stems:
         cached = results_dir / f"{stem}.json"
         network = _network_args(stem)
-        if cached.is_file() and not args.fresh:
-            record = json.loads(cached.read_text())
-            # a record from before this check has no "network"; one whose config has since
-            # changed the network (e.g. its widths) is retrained
-            if record.get("settings") == settings and record.get("network", network) == network:
-                print(f"{stem}: reusing the cached result in {cached}")
-                records.append(record)
-                continue
+        # a record from before the network check has no "network"; one whose config has since
+        # changed the network (e.g. its widths) is retrained
+        record = cached_record(cached, args.fresh, settings, network=network)
+        if record is not None:
+            records.append(record)
+            continue
         print(f"{stem}: training ({time.time() - t0:.0f} s so far)")
         sys.stdout.flush()
         record = run_row(stem, args, common, data_root, baseline_ckpt if baseline_ckpt.is_file() else None)
@@ -312,9 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     ])
     table = format_table(records, header)
     print("\n" + table)
-    (out / "table1.md").write_text(table + "\n")
-    (out / "table1.json").write_text(json.dumps(records, indent=2))
-    print(f"\nwritten to {out / 'table1.md'} and {out / 'table1.json'}")
+    write_tables(out, "table1", table, records)
     return 0
 
 

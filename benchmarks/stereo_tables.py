@@ -55,6 +55,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import write_tables  # noqa: E402  (sibling module)
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs" / "stereo"
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
@@ -576,12 +579,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
     baseline = constant_baseline(out / "data")
     text = "\n".join(header) + "\n" + render_tables(results, selected, memory_kind, baseline)
-    (out / "stereo_tables.md").write_text(text)
-    (out / "stereo_tables.json").write_text(
-        json.dumps({"data": data, "baseline": baseline, "results": results}, indent=2, default=str)
-    )
     print(text)
-    print(f"written to {out / 'stereo_tables.md'} and {out / 'stereo_tables.json'}")
+    write_tables(out, "stereo_tables", text, {"data": data, "baseline": baseline, "results": results})
     return 0
 
 

@@ -98,8 +98,8 @@ def test_every_former_resize_is_the_one_resize():
     from depthstream.data.sequences import resize_image as dataset_image
     from depthstream.inference.predictor import resize_to_network
     from depthstream.losses.monocular import resize_image as pyramid_image
-    from depthstream.losses.supervised import supervised_depth_loss
     from depthstream.losses.smoothness import edge_aware_smoothness
+    from depthstream.losses.supervised import supervised_depth_loss
 
     x = _reference(RGB)[None]
     expected = _bilinear_aa(x, (4, 6))

@@ -50,7 +50,11 @@ def test_supervised_losses_use_the_selecting_form():
 
 def test_the_runner_resolves_its_crop_where_the_metrics_do():
     from depthstream.config import EvalConfig
-    from depthstream.evaluation.metrics import MetricsAccumulator, compute_depth_metrics, garg_crop_mask
+    from depthstream.evaluation.metrics import (
+        MetricsAccumulator,
+        compute_depth_metrics,
+        garg_crop_mask,
+    )
     from depthstream.evaluation.runner import _score
 
     rng = np.random.default_rng(3)

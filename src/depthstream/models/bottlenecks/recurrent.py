@@ -79,7 +79,39 @@ def _check_kernel(kernel_size: int) -> None:
         )
 
 
-class ConvGRUCell(nn.Module):
+class _GatedConvCell(nn.Module):
+    """What the ConvGRU and ConvLSTM cells share: sizes, activation, the fused input
+    convolution ``conv_x`` (one block of rows per gate, holding the biases), the hidden one
+    ``conv_h`` (``hidden_gates`` blocks, no bias) and the rows of a gate."""
+
+    gates: tuple[str, ...] = ()
+    label = ""
+
+    def __init__(
+        self, input_channels: int, hidden_channels: int, kernel_size: int, activation: str, hidden_gates: int
+    ):
+        super().__init__()
+        _check_kernel(kernel_size)
+        self.input_channels = input_channels
+        self.hidden_channels = hidden_channels
+        self.activation = activation
+        self._act = _activation(activation)
+        pad = kernel_size // 2
+        self.conv_x = nn.Conv2d(input_channels, len(self.gates) * hidden_channels, kernel_size, padding=pad)
+        self.conv_h = nn.Conv2d(
+            hidden_channels, hidden_gates * hidden_channels, kernel_size, padding=pad, bias=False
+        )
+
+    def _rows(self, name: str) -> slice:
+        """The output channels of gate ``name`` in ``conv_x`` (and ``conv_h``)."""
+        if name not in self.gates:
+            raise ValueError(f"{self.label} gate must be one of {', '.join(self.gates)}, got {name!r}.")
+        c = self.hidden_channels
+        i = self.gates.index(name)
+        return slice(i * c, (i + 1) * c)
+
+
+class ConvGRUCell(_GatedConvCell):
     """Convolutional GRU cell, eq. 4 (Ballas et al. 2015)::
 
         z_t = sigmoid(W_xz * X_t + W_hz * H_{t-1} + b_z)
@@ -94,6 +126,7 @@ class ConvGRUCell(nn.Module):
     """
 
     gates = ("z", "r", "h")
+    label = "ConvGRU"
     num_states = 1
 
     def __init__(
@@ -103,28 +136,14 @@ class ConvGRUCell(nn.Module):
         kernel_size: int = 3,
         activation: str = "tanh",
     ):
-        super().__init__()
-        _check_kernel(kernel_size)
-        self.input_channels = input_channels
-        self.hidden_channels = hidden_channels
-        self.activation = activation
-        self._act = _activation(activation)
-        pad = kernel_size // 2
-        self.conv_x = nn.Conv2d(input_channels, 3 * hidden_channels, kernel_size, padding=pad)
-        self.conv_h = nn.Conv2d(
-            hidden_channels, 2 * hidden_channels, kernel_size, padding=pad, bias=False
-        )
+        super().__init__(input_channels, hidden_channels, kernel_size, activation, hidden_gates=2)
         self.conv_hc = nn.Conv2d(
-            hidden_channels, hidden_channels, kernel_size, padding=pad, bias=False
+            hidden_channels, hidden_channels, kernel_size, padding=kernel_size // 2, bias=False
         )
 
     def gate(self, name: str) -> GateWeights:
         """``(W_x, W_h, b)`` of gate ``name`` in ``{"z", "r", "h"}`` (``"h"`` = the candidate h~) as views."""
-        if name not in self.gates:
-            raise ValueError(f"ConvGRU gate must be one of {', '.join(self.gates)}, got {name!r}.")
-        c = self.hidden_channels
-        i = self.gates.index(name)
-        rows = slice(i * c, (i + 1) * c)
+        rows = self._rows(name)
         w_h = self.conv_hc.weight if name == "h" else self.conv_h.weight[rows]
         return GateWeights(self.conv_x.weight[rows], w_h, self.conv_x.bias[rows])
 
@@ -142,7 +161,7 @@ class ConvGRUCell(nn.Module):
         return (self(x, state[0]),)
 
 
-class ConvLSTMCell(nn.Module):
+class ConvLSTMCell(_GatedConvCell):
     """Convolutional LSTM cell, eq. 3 (the cell of Zhang et al. 2019, no peephole terms)::
 
         f_t = sigmoid(W_xf * X_t + W_hf * H_{t-1} + b_f)
@@ -161,6 +180,7 @@ class ConvLSTMCell(nn.Module):
     """
 
     gates = ("f", "i", "o", "c")
+    label = "ConvLSTM"
     num_states = 2
 
     def __init__(
@@ -170,25 +190,11 @@ class ConvLSTMCell(nn.Module):
         kernel_size: int = 3,
         activation: str = "tanh",
     ):
-        super().__init__()
-        _check_kernel(kernel_size)
-        self.input_channels = input_channels
-        self.hidden_channels = hidden_channels
-        self.activation = activation
-        self._act = _activation(activation)
-        pad = kernel_size // 2
-        self.conv_x = nn.Conv2d(input_channels, 4 * hidden_channels, kernel_size, padding=pad)
-        self.conv_h = nn.Conv2d(
-            hidden_channels, 4 * hidden_channels, kernel_size, padding=pad, bias=False
-        )
+        super().__init__(input_channels, hidden_channels, kernel_size, activation, hidden_gates=4)
 
     def gate(self, name: str) -> GateWeights:
         """``(W_x, W_h, b)`` of gate ``name`` in ``{"f", "i", "o", "c"}`` (``"c"`` = the candidate C~) as views."""
-        if name not in self.gates:
-            raise ValueError(f"ConvLSTM gate must be one of {', '.join(self.gates)}, got {name!r}.")
-        c = self.hidden_channels
-        i = self.gates.index(name)
-        rows = slice(i * c, (i + 1) * c)
+        rows = self._rows(name)
         return GateWeights(
             self.conv_x.weight[rows], self.conv_h.weight[rows], self.conv_x.bias[rows]
         )
