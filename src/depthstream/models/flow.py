@@ -24,54 +24,26 @@ Channel order is ``(du, dv)`` (depthstream's pixel convention); AF-SfMLearner's
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
 from depthstream.geometry import pixel_grid, warp_by_flow
 from depthstream.geometry.precision import float32_geometry
-from depthstream.models.endo_depth import EndoDecoder
-from depthstream.models.pose import pair_encoder
+from depthstream.models.pose import PairMapNet
 
 
-class CorrespondenceNet(nn.Module):
-    """Optical flow target → source at ``num_scales`` levels (AF-SfMLearner ``PositionDecoder``).
-
-    Args:
-        encoder_name: registered encoder accepting ``num_input_images`` (default ``resnet18``).
-        pretrained: passed to the encoder.
-        num_scales: output levels (1–5), finest first.
-        encoder_args: further encoder keyword arguments.
+class CorrespondenceNet(PairMapNet):
+    """Optical flow target → source at ``num_scales`` levels (AF-SfMLearner ``PositionDecoder``)
+    of ``(source, target)``, both ``(B, 3, H, W)`` in [0, 1]: ``(B, 2, H / 2^s, W / 2^s)``
+    ``(du, dv)`` in full-resolution pixels from each target pixel to its source position,
+    finest first. Linear head initialised with std 1e-5 weights and zero bias. Arguments:
+    :class:`~depthstream.models.pose.PairMapNet`'s.
     """
 
-    def __init__(
-        self,
-        encoder_name: str = "resnet18",
-        pretrained: str = "none",
-        num_scales: int = 5,
-        encoder_args: dict[str, Any] | None = None,
-    ):
-        super().__init__()
-        self.encoder = pair_encoder(encoder_name, pretrained, encoder_args)
-        self.decoder = EndoDecoder(
-            self.encoder.num_ch_enc,
-            num_scales,
-            2,
-            activation="none",
-            head_layers=1,
-            head_init_std=1e-5,
-        )
-
-    def forward(self, source: Tensor, target: Tensor) -> list[Tensor]:
-        """Flow fields for the pair, both ``(B, 3, H, W)`` in [0, 1].
-
-        Returns:
-            ``num_scales`` tensors ``(B, 2, H / 2^s, W / 2^s)``, finest first: ``(du, dv)`` in
-            full-resolution pixels from each target pixel to its source position.
-        """
-        return self.decoder(self.encoder(torch.cat([source, target], dim=1)))
+    out_channels = 2
+    activation = "none"
+    head_init_std = 1e-5
 
 
 def upsample_flow(flow: Tensor, size: tuple[int, int]) -> Tensor:

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from depthstream.geometry import pose_from_euler
+from depthstream.models.endo_depth import EndoDecoder
 from depthstream.models.registry import ENCODERS, lookup
 
 
@@ -42,6 +43,47 @@ def pair_encoder(
     """
     builder = lookup(ENCODERS, "encoder", name)
     return builder(pretrained=pretrained, num_input_images=2, **(encoder_args or {}))
+
+
+class PairMapNet(nn.Module):
+    """Per-pixel maps of a frame pair at ``num_scales`` levels: :func:`pair_encoder` on
+    ``(first, second)`` and the endoscopic decoder with a one-layer estimation head of
+    ``out_channels`` (AF-SfMLearner's ``TransformDecoder`` and ``PositionDecoder``). A
+    subclass sets ``out_channels``, ``activation`` and ``head_init_std``.
+
+    Args:
+        encoder_name: registered encoder accepting ``num_input_images`` (default ``resnet18``).
+        pretrained: passed to the encoder.
+        num_scales: output levels (1–5), finest first.
+        encoder_args: further encoder keyword arguments.
+    """
+
+    out_channels = 1
+    activation = "none"
+    head_init_std: float | None = None
+
+    def __init__(
+        self,
+        encoder_name: str = "resnet18",
+        pretrained: str = "none",
+        num_scales: int = 5,
+        encoder_args: dict[str, Any] | None = None,
+    ):
+        super().__init__()
+        self.encoder = pair_encoder(encoder_name, pretrained, encoder_args)
+        self.decoder = EndoDecoder(
+            self.encoder.num_ch_enc,
+            num_scales,
+            self.out_channels,
+            activation=self.activation,
+            head_layers=1,
+            head_init_std=self.head_init_std,
+        )
+
+    def forward(self, first: Tensor, second: Tensor) -> list[Tensor]:
+        """``num_scales`` maps ``(B, out_channels, H / 2^s, W / 2^s)``, finest first, of the
+        pair ``first``, ``second`` (both ``(B, 3, H, W)`` in [0, 1])."""
+        return self.decoder(self.encoder(torch.cat([first, second], dim=1)))
 
 
 class PoseDecoder(nn.Module):
