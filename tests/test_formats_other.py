@@ -60,7 +60,12 @@ def _save(path, array):
 
 
 def make_scared_tree(root, frames=3, h=4, w=6, yaml_file=True, right=True):
-    """AF-SfMLearner's tree: images from 1, scene_points / frame_data from 0."""
+    """AF-SfMLearner's tree: images from 1, scene_points / frame_data from 0.
+
+    https://github.com/ShuweiShao/AF-SfMLearner ``datasets/scared_dataset.py``:
+    ``SCAREDRAWDataset.get_image_path`` (``image_0{2,3}/data/{frame_index:010d}``) and
+    ``get_depth`` (``image_0{2,3}/data/groundtruth/scene_points{frame_index - 1:06d}.tiff``).
+    """
     rng = np.random.default_rng(2)
     kf = root / KEYFRAME
     data = kf / "image_02" / "data"

@@ -1,6 +1,6 @@
 """monodepth2's KITTI evaluation replayed on a rendered drive: the same ground truth, the same metrics.
 
-The reference is nianticlabs/monodepth2. Each ``md2_*`` function below restates one of its
+The reference is nianticlabs/monodepth2 (https://github.com/nianticlabs/monodepth2). Each ``md2_*`` function below restates one of its
 functions from the published source, named in its comment; none of them uses depthstream:
 
 * ``kitti_utils.py``: ``read_calib_file``, ``load_velodyne_points``, ``sub2ind``,

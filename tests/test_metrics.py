@@ -1,4 +1,15 @@
-"""Eigen metrics, the mask → scale → clip order, crops and per-image averaging."""
+"""Eigen metrics, the mask → scale → clip order, crops and per-image averaging.
+
+References (each test names the function it follows):
+
+* monodepth2, https://github.com/nianticlabs/monodepth2: ``evaluate_depth.py`` — ``compute_errors`` (the seven metrics) and
+  ``evaluate`` (the ``eigen`` range mask with the Garg crop, the ``eigen_benchmark`` mask
+  ``gt_depth > 0``, median scaling, the ``MIN_DEPTH`` / ``MAX_DEPTH`` clamp, the ratios' report);
+* monodepth, https://github.com/mrharicot/monodepth: ``utils/evaluate_kitti.py`` (the Garg and
+  the Eigen crop fractions);
+* the KITTI 2015 scene-flow devkit (``cpp/evaluate_scene_flow.cpp``, from
+  https://www.cvlibs.net/datasets/kitti/eval_scene_flow.php): D1-all.
+"""
 
 from __future__ import annotations
 
@@ -21,6 +32,9 @@ KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 
 def test_metrics_equal_hand_computed_values():
+    # monodepth2 evaluate_depth.py: compute_errors — abs_rel = mean(|gt - pred| / gt), sq_rel =
+    # mean((gt - pred)^2 / gt), rmse, rmse_log = sqrt(mean((log gt - log pred)^2)), a_k = mean(
+    # max(gt / pred, pred / gt) < 1.25^k); evaluate: only gt in (MIN_DEPTH, MAX_DEPTH) is scored
     gt = np.array([[2.0, 4.0], [10.0, 0.0]])  # one invalid pixel
     pred = np.array([[2.2, 3.0], [20.0, 5.0]])
     m = compute_depth_metrics(pred, gt)
@@ -40,6 +54,7 @@ def test_metrics_equal_hand_computed_values():
 
 
 def test_median_scaling_makes_a_scaled_prediction_perfect():
+    # monodepth2 evaluate_depth.py: evaluate — ratio = median(gt) / median(pred) over the mask
     rng = np.random.default_rng(0)
     gt = rng.uniform(1, 70, (20, 30))
     gt[rng.random(gt.shape) < 0.5] = 0
@@ -51,6 +66,8 @@ def test_median_scaling_makes_a_scaled_prediction_perfect():
 
 
 def test_order_is_mask_by_gt_then_scale_then_clip():
+    # monodepth2 evaluate_depth.py: evaluate — mask by the GT range, pred *= ratio, then
+    # pred[pred < MIN_DEPTH] = MIN_DEPTH; pred[pred > MAX_DEPTH] = MAX_DEPTH
     gt = np.array([[10.0, 20.0, 30.0, 100.0]])  # 100 m is outside the GT range: masked
     pred = np.array([[1.0, 2.0, 50.0, 1.0]])
     m = compute_depth_metrics(pred, gt, max_depth=80.0, median_scaling=True)
@@ -78,6 +95,10 @@ def test_clip_lower_bound_and_no_valid_pixel():
 
 
 def test_crop_masks_select_the_documented_rows_and_columns():
+    # monodepth utils/evaluate_kitti.py (and monodepth2 evaluate_depth.py: evaluate for Garg):
+    # crop = np.array([top * h, bottom * h, left * w, right * w]).astype(np.int32),
+    # Garg (0.40810811, 0.99189189, 0.03594771, 0.96405229), Eigen (0.3324324, 0.91351351,
+    # 0.0359477, 0.96405229)
     h, w = 375, 1242
     g = garg_crop_mask(h, w)
     rows, cols = np.where(g.any(1))[0], np.where(g.any(0))[0]
@@ -117,6 +138,8 @@ def test_accumulator_averages_per_image_and_per_sequence(tmp_path):
 
 
 def test_scale_ratio_stats_follow_monodepth2():
+    # monodepth2 evaluate_depth.py: evaluate — med = np.median(ratios); the report prints
+    # " Scaling ratios | med: {:0.3f} | std: {:0.3f}" with np.std(ratios / med)
     acc = MetricsAccumulator()
     gt = np.full((3, 3), 10.0)
     for r in (2.0, 4.0, 5.0):

@@ -274,6 +274,9 @@ def test_inter_layer_loss_weights_match_eq_12(pair):
 
 
 # --------------------------------------------------------------------------- monodepth2
+# Reference: nianticlabs/monodepth2 (https://github.com/nianticlabs/monodepth2), trainer.py:
+# compute_reprojection_loss (0.85 SSIM + 0.15 L1, channel means) and compute_losses (per-pixel
+# minimum over the sources, automasking, smoothness weight and the mean over scales).
 
 
 def test_min_reprojection_picks_smaller_error_per_pixel():
@@ -286,6 +289,7 @@ def test_min_reprojection_picks_smaller_error_per_pixel():
     errors = torch.cat(
         [photometric_error(left_good, target), photometric_error(right_good, target)], 1
     )
+    # trainer.py: compute_losses — to_optimise, idxs = torch.min(combined, dim=1)
     assert torch.equal(min_reprojection(errors), torch.minimum(errors[:, :1], errors[:, 1:]))
     identity = torch.eye(4).unsqueeze(0)
     disp = [torch.full((1, 1, H, W), 0.3)]
@@ -298,6 +302,9 @@ def test_min_reprojection_picks_smaller_error_per_pixel():
 
 
 def test_automask_masks_pixels_whose_identity_error_is_lower():
+    # trainer.py: compute_losses — identity_reprojection_loss += torch.randn(...) * 0.00001;
+    # combined = cat(identity, reprojection); a pixel is kept (identity_selection) where
+    # the minimum is a reprojection error
     reprojection = torch.tensor([[0.5, 0.1], [0.4, 0.2]]).view(1, 2, 1, 2)  # (B, S=2, 1, 2)
     identity = torch.tensor([[0.2, 0.3], [0.3, 0.3]]).view(1, 2, 1, 2)
     per_pixel, mask = automask(reprojection, identity, generator=torch.Generator().manual_seed(0))
@@ -341,7 +348,8 @@ def test_monodepth2_true_geometry_and_scale_weights(pair):
         target, [source], [_sigmoid_for(depth * 1.3)], [T], K, MIN_DEPTH, MAX_DEPTH
     )
     assert float(wrong["reprojection"]) > 3 * float(out["reprojection"])
-    # loss/s = reprojection_s + 1e-3 · smooth_s / 2^s ; loss = mean over scales
+    # trainer.py: compute_losses — loss += disparity_smoothness (options.py: 1e-3) *
+    # get_smooth_loss(disp / mean(disp), color) / 2 ** scale; total_loss /= num_scales
     identity = torch.eye(4).unsqueeze(0)
     static = monodepth2_loss(
         target, [target], disps, [identity], K, MIN_DEPTH, MAX_DEPTH, automasking=False

@@ -184,7 +184,9 @@ def test_monocular_objective_with_true_depth_and_pose_has_near_zero_photometric_
     for T, k in zip(out["poses"], (0, 1), strict=True):
         expected = relative_pose(batch["T_world_cam"], batch["context_poses"][:, k])
         torch.testing.assert_close(T, expected, atol=1e-5, rtol=0)
-    # the wrong pair order (AF-SfMLearner's, without monodepth2's inversion) inverts the motion
+    # the wrong pair order (AF-SfMLearner trainer_end_to_end.py: predict_poses feeds
+    # [frame f_i, frame 0] for every f_i and never inverts; monodepth2 trainer.py: predict_poses
+    # feeds the earlier frame first and passes invert=(f_i < 0)) inverts the motion
     objective.pose_order = "pairs"
     wrong, _ = objective(model, batch)
     assert float(wrong["reprojection"]) > 5 * float(losses["reprojection"])

@@ -44,11 +44,12 @@ def _af_sfmlearner_pose_protocol(
 ) -> tuple[float, float, float, float]:
     """AF-SfMLearner's pose protocol, re-implemented from its definition.
 
-    ShuweiShao/AF-SfMLearner ``export_gt_pose.py`` (``export_gt_depths_SCARED``: the ground
+    ShuweiShao/AF-SfMLearner (https://github.com/ShuweiShao/AF-SfMLearner) ``export_gt_pose.py`` (``export_gt_depths_SCARED``: the ground
     truth of image n is ``camera-pose[n] @ pinv(camera-pose[n-1])``) and ``evaluate_pose.py``
     (``dump_xyz``, ``dump_r``, ``compute_ate``, ``compute_re`` and the snippet loop of
     ``evaluate``; ``compute_re`` is called as ``compute_re(local_rs, gt_rs)``), which derive
-    from nianticlabs/monodepth2 ``evaluate_pose.py``.
+    from nianticlabs/monodepth2 (https://github.com/nianticlabs/monodepth2) ``evaluate_pose.py`` (``dump_xyz`` and
+    ``compute_ate`` there and here are marked "from https://github.com/tinghuiz/SfMLearner").
 
     Args:
         camera_pose: ``(F, 4, 4)`` SCARED ``camera-pose`` (world -> camera).

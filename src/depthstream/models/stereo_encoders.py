@@ -168,6 +168,19 @@ def _pyramid_channels(layer1_strided: bool) -> list[int]:
     return [64, 64, 256, 512, 1024, 2048] if layer1_strided else [64, 256, 512, 1024, 2048]
 
 
+def _record_pyramid(
+    encoder: nn.Module, output_stride: int, rates: list[int], aspp_after: str, stage_strides: Sequence[int]
+) -> None:
+    """Set the attributes both ResNet-50 encoders expose: ``output_stride``, ``block_rates``,
+    ``aspp_after``, the pyramid's ``strides`` and ``num_ch_enc``."""
+    encoder.output_stride = output_stride
+    encoder.block_rates = rates
+    encoder.aspp_after = aspp_after
+    encoder._layer1_strided = stage_strides[0] == 2
+    encoder.strides = _pyramid_strides(stage_strides)
+    encoder.num_ch_enc = _pyramid_channels(encoder._layer1_strided)
+
+
 def _run_stages(encoder: nn.Module, stem: Tensor) -> list[Tensor]:
     """Max-pool, the four ResNet stages (ASPP after stage 1 when the encoder has one), and
     the pyramid levels; shared by both ResNet-50 encoders."""
@@ -226,12 +239,7 @@ class DilatedResnet50Encoder(ResnetEncoder):
             d = main.dilation[0] * rate
             main.dilation, main.padding = (d, d), (d, d)
         self.aspp = aspp
-        self.output_stride = output_stride
-        self.block_rates = rates
-        self.aspp_after = aspp_after
-        self._layer1_strided = stage_strides[0] == 2
-        self.strides = _pyramid_strides(stage_strides)
-        self.num_ch_enc = _pyramid_channels(self._layer1_strided)
+        _record_pyramid(self, output_stride, rates, aspp_after, stage_strides)
 
     def forward(self, images: Tensor) -> list[Tensor]:
         """The feature pyramid of ``images`` ``(B, 3N, H, W)`` in [0, 1], finest first.
@@ -346,14 +354,9 @@ class GodardResnet50Encoder(nn.Module):
                 nn.init.zeros_(m.bias)
         self.aspp = _block1_aspp(aspp_after, aspp_args, 256)  # initialised as DeepLab does
         self.num_input_images = num_input_images
-        self.output_stride = output_stride
-        self.block_rates = rates
         self.dilate = dilate
         self.always_project = always_project
-        self.aspp_after = aspp_after
-        self._layer1_strided = stage_strides[0] == 2
-        self.strides = _pyramid_strides(stage_strides)
-        self.num_ch_enc = _pyramid_channels(self._layer1_strided)
+        _record_pyramid(self, output_stride, rates, aspp_after, stage_strides)
 
     def forward(self, images: Tensor) -> list[Tensor]:
         """The feature pyramid of ``images`` ``(B, 3N, H, W)`` in [0, 1] (not normalised), finest first.

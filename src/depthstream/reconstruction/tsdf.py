@@ -564,14 +564,8 @@ class SparseTSDFVolume:
         weight: float = 1.0,
     ) -> None:
         """Fuse one depth map: allocate the blocks near its back-projected points and
-        update their voxels (Curless & Levoy running weighted average).
-
-        Args:
-            depth: ``(H, W)`` z-depth; pixels ``<= 0`` or non-finite are ignored.
-            K: ``(3, 3)`` intrinsics of the depth map.
-            T_world_cam: ``(4, 4)`` camera-to-world pose.
-            color: optional ``(H, W, 3)`` image (uint8, or float ``[0, 1]`` / ``[0, 255]``).
-            weight: weight of this observation.
+        update their voxels (Curless & Levoy running weighted average). Arguments as
+        :meth:`TSDFVolume.integrate`'s.
         """
         frame = prepare_frame(
             depth, K, T_world_cam, color, self.device, "SparseTSDFVolume.integrate"

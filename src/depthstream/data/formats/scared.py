@@ -60,7 +60,8 @@ from depthstream.data.formats.base import DataFormatError, SplitEntry, StereoRig
 
 #: AF-SfMLearner's ``SCAREDDataset.K``, normalised by the image width (row 0) and height (row 1).
 AF_SFMLEARNER_K = np.array([[0.82, 0.0, 0.5], [0.0, 1.02, 0.5], [0.0, 0.0, 1.0]])
-#: SCARED's native image size ``(H, W)`` (its 1280 x 1024 endoscope frames)
+#: SCARED's native image size ``(H, W)``: AF-SfMLearner's ``scared_dataset.py`` notes
+#: ``full_res_shape = (1280, 1024)`` (W, H) and its ``get_depth`` keeps GT rows ``0:1024``
 SCARED_SIZE = (1024, 1280)
 #: the depth evaluation range (mm) of AF-SfMLearner's ``evaluate_depth.py`` (``MIN_DEPTH = 1e-3``,
 #: ``MAX_DEPTH = 150``) that the endoscopic paper's Tables 3 and 5 use
