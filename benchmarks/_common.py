@@ -35,6 +35,14 @@ def render_once(root: Path, stamp: str, scene: str, sequences: int, frames: int,
     return spec
 
 
+def table_parser(doc: str, quick_help: str) -> argparse.ArgumentParser:
+    """An argument parser described by ``doc``'s first paragraph, with ``--quick`` (``quick_help``)."""
+    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    return parser
+
+
 def add_run_options(parser: argparse.ArgumentParser) -> None:
     """``--device``, ``--threads``, ``--keep-checkpoints`` and ``--fresh``."""
     parser.add_argument("--device", default="auto")

@@ -40,7 +40,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -50,15 +49,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (  # noqa: E402  (sibling module)
-    add_run_options,
-    apply_quick,
-    cached_record,
-    render_once,
-    select_rows,
-    train_seconds,
-    write_tables,
-)
+import _common as bench  # noqa: E402  (sibling module: what the table benchmarks share)
 from depthstream.config import ExperimentConfig, load_config, to_dict  # noqa: E402
 from depthstream.data.formats.base import SplitEntry
 from depthstream.data.formats.scared import ScaredLayout
@@ -102,7 +93,7 @@ QUICK = {"sequences": 4, "frames": 6, "height": 64, "width": 64, "epochs": 1, "s
 
 def render_data(root: Path, sequences: int, frames: int, height: int, width: int, seed: int) -> dict:
     """Render the synthetic endoscopy set into ``root`` once; a later call with the same sizes reuses it."""
-    return render_once(root, "tables_data.json", "endoscopy", sequences, frames, height, width, seed)
+    return bench.render_once(root, "tables_data.json", "endoscopy", sequences, frames, height, width, seed)
 
 
 def write_splits(layout: ScaredLayout, split_dir: Path, test_sequences: int) -> dict[str, list[SplitEntry]]:
@@ -241,10 +232,8 @@ def format_tables(records: list[dict], header: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true",
-                        help="smoke run: 4 sequences x 6 frames at 64x64, 1 epoch of 2 steps, batch 2")
+    parser = bench.table_parser(__doc__,
+                                "smoke run: 4 sequences x 6 frames at 64x64, 1 epoch of 2 steps, batch 2")
     parser.add_argument("--out", default="runs/endo_tables", help="data, runs and tables go here")
     parser.add_argument("--height", type=int, default=128)
     parser.add_argument("--width", type=int, default=160)
@@ -258,10 +247,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rows", default="", help="comma-separated config stems (default: every row)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="config override for every row (repeatable), e.g. --set optim.lr=2e-4")
-    add_run_options(parser)
+    bench.add_run_options(parser)
     args = parser.parse_args(argv)
-    apply_quick(parser, args, QUICK)
-    stems = select_rows(parser, args.rows, [r[0] for r in ROWS])
+    bench.apply_quick(parser, args, QUICK)
+    stems = bench.select_rows(parser, args.rows, [r[0] for r in ROWS])
     if args.threads:
         torch.set_num_threads(args.threads)
     device = str(select_device(args.device))
@@ -286,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
     records = evaluate_baselines(layout, splits)
     for stem in stems:
         cached = results_dir / f"{stem}.json"
-        record = cached_record(cached, args.fresh, settings)
+        record = bench.cached_record(cached, args.fresh, settings)
         if record is not None:
             records.append(record)
             continue
@@ -301,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.keep_checkpoints:
             best.unlink(missing_ok=True)
         record = {"row": stem, "full": experiment_key(cfg) == full_key, "eval": evaluation,
-                  "train_seconds": train_seconds(run_dir), "wall_seconds": time.time() - t_row,
+                  "train_seconds": bench.train_seconds(run_dir), "wall_seconds": time.time() - t_row,
                   "settings": settings}
         cached.write_text(json.dumps(record, indent=2))
         m = evaluation["depth"]
@@ -327,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     ])
     tables = format_tables(records, header)
     print("\n" + tables)
-    write_tables(out, "tables", tables, records)
+    bench.write_tables(out, "tables", tables, records)
     return 0
 
 

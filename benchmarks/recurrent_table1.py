@@ -48,15 +48,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import (  # noqa: E402  (sibling module)
-    add_run_options,
-    apply_quick,
-    cached_record,
-    render_once,
-    select_rows,
-    train_seconds,
-    write_tables,
-)
+import _common as bench  # noqa: E402  (sibling module: what the table benchmarks share)
 from depthstream.config import ExperimentConfig, load_config  # noqa: E402
 from depthstream.evaluation.metrics import METRIC_NAMES  # noqa: E402
 from depthstream.inference.speed import machine_description  # noqa: E402
@@ -113,7 +105,7 @@ def train_stage2(cfg: ExperimentConfig) -> Path:
 
 def render_data(root: Path, sequences: int, frames: int, height: int, width: int, seed: int) -> dict:
     """Render the synthetic driving set into ``root`` once; a later call with the same sizes reuses it."""
-    return render_once(root, "table1_data.json", "driving", sequences, frames, height, width, seed,
+    return bench.render_once(root, "table1_data.json", "driving", sequences, frames, height, width, seed,
                        spec_extra={"depth": "proj_depth (dense)"}, velodyne=False)
 
 
@@ -169,12 +161,12 @@ def run_row(
         overrides.append(f"model.init_from={baseline_ckpt}")
     t0 = time.time()
     train_experiment(load_config(config, overrides))
-    seconds = train_seconds(run_dir)
+    seconds = bench.train_seconds(run_dir)
     final = run_dir / "best.pt"
     if stage2 > 0:
         stage2_dir = out / "runs" / f"{stem}_stage2"
         train_stage2(load_config(config, overrides + stage2_overrides(final, stage2_dir, stage2)))
-        seconds += train_seconds(stage2_dir)
+        seconds += bench.train_seconds(stage2_dir)
         _tidy(run_dir, keep_best=args.keep_checkpoints)
         final = stage2_dir / "best.pt"
         run_dir = stage2_dir
@@ -202,11 +194,9 @@ def format_table(records: list[dict], header: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true",
-                        help="smoke run: 3 sequences x 12 frames at 64x192, 2 epochs (1 + 1), clips of 4, batch 2 "
-                             "(options given explicitly still win)")
+    parser = bench.table_parser(__doc__,
+                                "smoke run: 3 sequences x 12 frames at 64x192, 2 epochs (1 + 1), clips of 4, batch 2 "
+                                "(options given explicitly still win)")
     parser.add_argument("--out", default="runs/recurrent_table1", help="data, runs and tables go here")
     parser.add_argument("--height", type=int, default=96)
     parser.add_argument("--width", type=int, default=320)
@@ -221,14 +211,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frame-batch", type=int, default=24, help="baseline frames per batch (paper: 24)")
     parser.add_argument("--lr", type=float, default=None, help="learning rate of every row (default: the configs' 1e-4)")
     parser.add_argument("--rows", default="", help="comma-separated config stems (default: every row)")
-    add_run_options(parser)
+    bench.add_run_options(parser)
     args = parser.parse_args(argv)
-    apply_quick(parser, args, QUICK)
+    bench.apply_quick(parser, args, QUICK)
     if args.stage2_epochs is None:
         args.stage2_epochs = args.epochs // 2
     if not 0 <= args.stage2_epochs < args.epochs:
         parser.error("--stage2-epochs must be at least 0 and below --epochs.")
-    stems = select_rows(parser, args.rows, [stem for stem, _, _ in ROWS])  # the paper's order, baseline first
+    stems = bench.select_rows(parser, args.rows, [stem for stem, _, _ in ROWS])  # the paper's order, baseline first
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -254,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         network = _network_args(stem)
         # a record from before the network check has no "network"; one whose config has since
         # changed the network (e.g. its widths) is retrained
-        record = cached_record(cached, args.fresh, settings, network=network)
+        record = bench.cached_record(cached, args.fresh, settings, network=network)
         if record is not None:
             records.append(record)
             continue
@@ -288,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     ])
     table = format_table(records, header)
     print("\n" + table)
-    write_tables(out, "table1", table, records)
+    bench.write_tables(out, "table1", table, records)
     return 0
 
 
