@@ -300,20 +300,24 @@ def test_training_stores_the_calibration_and_the_checkpoint_predicts_metric_dept
     assert stereo_checkpoint_info({"config": {"objective": {"name": "supervised"}}}) is None
 
 
-class PointwiseNet(nn.Module):
-    """Disparity sigmoid from each pixel's own colour (plus an optional column ramp), at 4 scales."""
+class _Pointwise(nn.Module):
+    """A per-pixel "network": each pixel's mean colour plus ``ramp`` times its column in [0, 1]."""
 
     def __init__(self, ramp: float = 0.0):
         super().__init__()
         self.ramp = ramp
         self.dummy = nn.Parameter(torch.zeros(()))
 
-    def forward(self, image, state=None):
+    def _ramp(self, image):
         w = image.shape[-1]
-        columns = torch.linspace(0, 1, w, device=image.device).view(1, 1, 1, w)
-        sig = torch.sigmoid(
-            4 * image.mean(1, keepdim=True) - 2 + self.ramp * columns + 0 * self.dummy
-        )
+        return self.ramp * torch.linspace(0, 1, w, device=image.device).view(1, 1, 1, w) + 0 * self.dummy
+
+
+class PointwiseNet(_Pointwise):
+    """Disparity sigmoid from each pixel's own colour (plus an optional column ramp), at 4 scales."""
+
+    def forward(self, image, state=None):
+        sig = torch.sigmoid(4 * image.mean(1, keepdim=True) - 2 + self._ramp(image))
         sig = sig.expand(-1, 2, -1, -1)
         return {
             "disp": [F.avg_pool2d(sig, 2**s) if s else sig for s in range(4)],
@@ -322,17 +326,11 @@ class PointwiseNet(nn.Module):
         }
 
 
-class PointwiseDepthNet(nn.Module):
+class PointwiseDepthNet(_Pointwise):
     """A depth network: depth from each pixel's own colour plus an optional column ramp."""
 
-    def __init__(self, ramp: float = 0.0):
-        super().__init__()
-        self.ramp = ramp
-        self.dummy = nn.Parameter(torch.zeros(()))
-
     def forward(self, image, state=None):
-        columns = torch.linspace(0, 1, image.shape[-1]).view(1, 1, 1, -1)
-        inverse = 0.1 + image.mean(1, keepdim=True) + self.ramp * columns + 0 * self.dummy
+        inverse = 0.1 + image.mean(1, keepdim=True) + self._ramp(image)
         return {"disp": None, "depth": 1.0 / inverse, "state": None}
 
 

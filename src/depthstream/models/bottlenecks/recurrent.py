@@ -82,13 +82,24 @@ def _check_kernel(kernel_size: int) -> None:
 class _GatedConvCell(nn.Module):
     """What the ConvGRU and ConvLSTM cells share: sizes, activation, the fused input
     convolution ``conv_x`` (one block of rows per gate, holding the biases), the hidden one
-    ``conv_h`` (``hidden_gates`` blocks, no bias) and the rows of a gate."""
+    ``conv_h`` (``hidden_gates`` blocks, no bias) and the rows of a gate.
+
+    Args:
+        input_channels, hidden_channels: channels of ``X_t`` and of ``H_t``.
+        kernel_size: odd size of every convolution (keeps the feature size).
+        activation: ``"tanh"`` or ``"elu"`` (see each cell).
+    """
 
     gates: tuple[str, ...] = ()
     label = ""
+    hidden_gates = 0  # blocks of rows of conv_h
 
     def __init__(
-        self, input_channels: int, hidden_channels: int, kernel_size: int, activation: str, hidden_gates: int
+        self,
+        input_channels: int,
+        hidden_channels: int,
+        kernel_size: int = 3,
+        activation: str = "tanh",
     ):
         super().__init__()
         _check_kernel(kernel_size)
@@ -99,7 +110,7 @@ class _GatedConvCell(nn.Module):
         pad = kernel_size // 2
         self.conv_x = nn.Conv2d(input_channels, len(self.gates) * hidden_channels, kernel_size, padding=pad)
         self.conv_h = nn.Conv2d(
-            hidden_channels, hidden_gates * hidden_channels, kernel_size, padding=pad, bias=False
+            hidden_channels, self.hidden_gates * hidden_channels, kernel_size, padding=pad, bias=False
         )
 
     def _rows(self, name: str) -> slice:
@@ -127,16 +138,13 @@ class ConvGRUCell(_GatedConvCell):
 
     gates = ("z", "r", "h")
     label = "ConvGRU"
+    hidden_gates = 2  # z, r; the candidate's W_h acts on r o H (conv_hc)
     num_states = 1
 
     def __init__(
-        self,
-        input_channels: int,
-        hidden_channels: int,
-        kernel_size: int = 3,
-        activation: str = "tanh",
+        self, input_channels: int, hidden_channels: int, kernel_size: int = 3, activation: str = "tanh"
     ):
-        super().__init__(input_channels, hidden_channels, kernel_size, activation, hidden_gates=2)
+        super().__init__(input_channels, hidden_channels, kernel_size, activation)
         self.conv_hc = nn.Conv2d(
             hidden_channels, hidden_channels, kernel_size, padding=kernel_size // 2, bias=False
         )
@@ -181,16 +189,8 @@ class ConvLSTMCell(_GatedConvCell):
 
     gates = ("f", "i", "o", "c")
     label = "ConvLSTM"
+    hidden_gates = 4
     num_states = 2
-
-    def __init__(
-        self,
-        input_channels: int,
-        hidden_channels: int,
-        kernel_size: int = 3,
-        activation: str = "tanh",
-    ):
-        super().__init__(input_channels, hidden_channels, kernel_size, activation, hidden_gates=4)
 
     def gate(self, name: str) -> GateWeights:
         """``(W_x, W_h, b)`` of gate ``name`` in ``{"f", "i", "o", "c"}`` (``"c"`` = the candidate C~) as views."""
