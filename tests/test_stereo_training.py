@@ -75,6 +75,18 @@ def stereo_pair(
     return texture(y, x, w, margin), texture(y, x + d, w, margin), depth
 
 
+def stereo_batch(left: np.ndarray, right: np.ndarray, fx: float) -> dict[str, torch.Tensor]:
+    """A one-sample stereo batch of a :func:`stereo_pair` of a 32 x 96 image: the two views
+    ``(1, 3, h, w)`` float32, ``K`` with the principal point (47.5, 15.5) and the baseline."""
+    to_t = lambda a: torch.from_numpy(a).float().permute(2, 0, 1)[None]  # noqa: E731
+    return {
+        "image": to_t(left),
+        "image_right": to_t(right),
+        "K": torch.tensor([[fx, 0, 47.5], [0, fx, 15.5], [0, 0, 1.0]])[None],
+        "baseline": torch.tensor([BASELINE]),
+    }
+
+
 @dataclass
 class Rendered:
     """The fields of the renderer's ``RenderedSequence`` that the writers read."""
@@ -139,12 +151,8 @@ def test_true_disparity_gives_near_zero_appearance_loss_and_a_wrong_one_does_not
     # so the area-downsampled views stay exact shifts of each other
     h, w, fx = 32, 96, 0.58 * 96
     left, right, depth = stereo_pair(h, w, fx, plane=fx * BASELINE / 8)
-    to_t = lambda a: torch.from_numpy(a).float().permute(2, 0, 1)[None]  # noqa: E731
     batch = {
-        "image": to_t(left),
-        "image_right": to_t(right),
-        "K": torch.tensor([[fx, 0, 47.5], [0, fx, 15.5], [0, 0, 1.0]])[None],
-        "baseline": torch.tensor([BASELINE]),
+        **stereo_batch(left, right, fx),
         # Godard computes the loss on the augmented pair: un-augmented copies must be ignored
         "image_raw": torch.zeros(1, 3, h, w),
         "image_right_raw": torch.ones(1, 3, h, w),
@@ -214,13 +222,7 @@ class TinyStereoNet(nn.Module):
 def test_loss_falls_when_a_tiny_model_overfits_one_stereo_batch():
     h, w, fx = 32, 96, 0.58 * 96
     left, right, _ = stereo_pair(h, w, fx)
-    to_t = lambda a: torch.from_numpy(a).float().permute(2, 0, 1)[None]  # noqa: E731
-    batch = {
-        "image": to_t(left),
-        "image_right": to_t(right),
-        "K": torch.tensor([[fx, 0, 47.5], [0, fx, 15.5], [0, 0, 1.0]])[None],
-        "baseline": torch.tensor([BASELINE]),
-    }
+    batch = stereo_batch(left, right, fx)
     torch.manual_seed(0)
     model, objective = TinyStereoNet(), StereoObjective(stereo_cfg())
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
