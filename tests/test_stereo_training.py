@@ -76,6 +76,18 @@ def stereo_pair(
     return texture(y, x, w, margin), texture(y, x + d, w, margin), depth
 
 
+def stereo_batch(left: np.ndarray, right: np.ndarray, fx: float) -> dict[str, torch.Tensor]:
+    """A one-sample stereo batch of a :func:`stereo_pair` of a 32 x 96 image: the two views
+    ``(1, 3, h, w)`` float32, ``K`` with the principal point (47.5, 15.5) and the baseline."""
+    to_t = lambda a: torch.from_numpy(a).float().permute(2, 0, 1)[None]  # noqa: E731
+    return {
+        "image": to_t(left),
+        "image_right": to_t(right),
+        "K": torch.tensor([[fx, 0, 47.5], [0, fx, 15.5], [0, 0, 1.0]])[None],
+        "baseline": torch.tensor([BASELINE]),
+    }
+
+
 @dataclass
 class Rendered:
     """The fields of the renderer's ``RenderedSequence`` that the writers read."""
@@ -140,12 +152,8 @@ def test_true_disparity_gives_near_zero_appearance_loss_and_a_wrong_one_does_not
     # so the area-downsampled views stay exact shifts of each other
     h, w, fx = 32, 96, 0.58 * 96
     left, right, depth = stereo_pair(h, w, fx, plane=fx * BASELINE / 8)
-    to_t = lambda a: torch.from_numpy(a).float().permute(2, 0, 1)[None]  # noqa: E731
     batch = {
-        "image": to_t(left),
-        "image_right": to_t(right),
-        "K": torch.tensor([[fx, 0, 47.5], [0, fx, 15.5], [0, 0, 1.0]])[None],
-        "baseline": torch.tensor([BASELINE]),
+        **stereo_batch(left, right, fx),
         # Godard computes the loss on the augmented pair: un-augmented copies must be ignored
         "image_raw": torch.zeros(1, 3, h, w),
         "image_right_raw": torch.ones(1, 3, h, w),
@@ -215,13 +223,7 @@ class TinyStereoNet(nn.Module):
 def test_loss_falls_when_a_tiny_model_overfits_one_stereo_batch():
     h, w, fx = 32, 96, 0.58 * 96
     left, right, _ = stereo_pair(h, w, fx)
-    to_t = lambda a: torch.from_numpy(a).float().permute(2, 0, 1)[None]  # noqa: E731
-    batch = {
-        "image": to_t(left),
-        "image_right": to_t(right),
-        "K": torch.tensor([[fx, 0, 47.5], [0, fx, 15.5], [0, 0, 1.0]])[None],
-        "baseline": torch.tensor([BASELINE]),
-    }
+    batch = stereo_batch(left, right, fx)
     torch.manual_seed(0)
     model, objective = TinyStereoNet(), StereoObjective(stereo_cfg())
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
@@ -301,20 +303,24 @@ def test_training_stores_the_calibration_and_the_checkpoint_predicts_metric_dept
     assert stereo_checkpoint_info({"config": {"objective": {"name": "supervised"}}}) is None
 
 
-class PointwiseNet(nn.Module):
-    """Disparity sigmoid from each pixel's own colour (plus an optional column ramp), at 4 scales."""
+class _Pointwise(nn.Module):
+    """A per-pixel "network": each pixel's mean colour plus ``ramp`` times its column in [0, 1]."""
 
     def __init__(self, ramp: float = 0.0):
         super().__init__()
         self.ramp = ramp
         self.dummy = nn.Parameter(torch.zeros(()))
 
-    def forward(self, image, state=None):
+    def _ramp(self, image):
         w = image.shape[-1]
-        columns = torch.linspace(0, 1, w, device=image.device).view(1, 1, 1, w)
-        sig = torch.sigmoid(
-            4 * image.mean(1, keepdim=True) - 2 + self.ramp * columns + 0 * self.dummy
-        )
+        return self.ramp * torch.linspace(0, 1, w, device=image.device).view(1, 1, 1, w) + 0 * self.dummy
+
+
+class PointwiseNet(_Pointwise):
+    """Disparity sigmoid from each pixel's own colour (plus an optional column ramp), at 4 scales."""
+
+    def forward(self, image, state=None):
+        sig = torch.sigmoid(4 * image.mean(1, keepdim=True) - 2 + self._ramp(image))
         sig = sig.expand(-1, 2, -1, -1)
         return {
             "disp": [F.avg_pool2d(sig, 2**s) if s else sig for s in range(4)],
@@ -323,17 +329,11 @@ class PointwiseNet(nn.Module):
         }
 
 
-class PointwiseDepthNet(nn.Module):
+class PointwiseDepthNet(_Pointwise):
     """A depth network: depth from each pixel's own colour plus an optional column ramp."""
 
-    def __init__(self, ramp: float = 0.0):
-        super().__init__()
-        self.ramp = ramp
-        self.dummy = nn.Parameter(torch.zeros(()))
-
     def forward(self, image, state=None):
-        columns = torch.linspace(0, 1, image.shape[-1]).view(1, 1, 1, -1)
-        inverse = 0.1 + image.mean(1, keepdim=True) + self.ramp * columns + 0 * self.dummy
+        inverse = 0.1 + image.mean(1, keepdim=True) + self._ramp(image)
         return {"disp": None, "depth": 1.0 / inverse, "state": None}
 
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch import nn
 
-from depthstream.training.checkpoint import load_checkpoint
+from depthstream.core.checkpoint import load_checkpoint
 from depthstream.training.trainer import (
     NonFiniteLossError,
     Stage,

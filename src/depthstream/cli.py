@@ -239,6 +239,7 @@ def _evaluation_protocol(args: argparse.Namespace):
     from depthstream.config import EvalConfig
     from depthstream.core.checkpoint import load_checkpoint
     from depthstream.data.formats import open_layout
+    from depthstream.data.formats.scared import SCARED_MAX_DEPTH
     from depthstream.evaluation.runner import PROTOCOLS, median_scaling_default, protocol_summary
 
     kitti_raw, scared = args.format == "kitti_raw", args.format == "scared"
@@ -255,7 +256,7 @@ def _evaluation_protocol(args: argparse.Namespace):
         median = median_scaling_default(load_checkpoint(args.checkpoint))
     cfg = EvalConfig(
         min_depth=args.min_depth,
-        max_depth=args.max_depth if args.max_depth is not None else (150.0 if scared else 80.0),
+        max_depth=args.max_depth if args.max_depth is not None else (SCARED_MAX_DEPTH if scared else 80.0),
         crop=args.crop or protocol["crop"],
         median_scaling=median or scared,
         post_process=args.post_process,

@@ -79,22 +79,20 @@ def _check_kernel(kernel_size: int) -> None:
         )
 
 
-class ConvGRUCell(nn.Module):
-    """Convolutional GRU cell, eq. 4 (Ballas et al. 2015)::
+class _GatedConvCell(nn.Module):
+    """What the ConvGRU and ConvLSTM cells share: sizes, activation, the fused input
+    convolution ``conv_x`` (one block of rows per gate, holding the biases), the hidden one
+    ``conv_h`` (``hidden_gates`` blocks, no bias) and the rows of a gate.
 
-        z_t = sigmoid(W_xz * X_t + W_hz * H_{t-1} + b_z)
-        r_t = sigmoid(W_xr * X_t + W_hr * H_{t-1} + b_r)
-        h~_t = act(W_x * X_t + W_h * (r_t o H_{t-1}) + b_h)      act = tanh | elu
-        H_t = (1 - z_t) o H_{t-1} + z_t o h~_t
-
-    The input convolutions of the three gates are one ``Conv2d`` (``conv_x``, output
-    channels ordered z, r, h, holding the biases), the hidden convolutions of z and r
-    another (``conv_h``), and ``W_h`` a third (``conv_hc``, it acts on ``r o H``). Use
-    :meth:`gate` to address one gate's weights.
+    Args:
+        input_channels, hidden_channels: channels of ``X_t`` and of ``H_t``.
+        kernel_size: odd size of every convolution (keeps the feature size).
+        activation: ``"tanh"`` or ``"elu"`` (see each cell).
     """
 
-    gates = ("z", "r", "h")
-    num_states = 1
+    gates: tuple[str, ...] = ()
+    label = ""
+    hidden_gates = 0  # blocks of rows of conv_h
 
     def __init__(
         self,
@@ -110,21 +108,50 @@ class ConvGRUCell(nn.Module):
         self.activation = activation
         self._act = _activation(activation)
         pad = kernel_size // 2
-        self.conv_x = nn.Conv2d(input_channels, 3 * hidden_channels, kernel_size, padding=pad)
+        self.conv_x = nn.Conv2d(input_channels, len(self.gates) * hidden_channels, kernel_size, padding=pad)
         self.conv_h = nn.Conv2d(
-            hidden_channels, 2 * hidden_channels, kernel_size, padding=pad, bias=False
+            hidden_channels, self.hidden_gates * hidden_channels, kernel_size, padding=pad, bias=False
         )
+
+    def _rows(self, name: str) -> slice:
+        """The output channels of gate ``name`` in ``conv_x`` (and ``conv_h``)."""
+        if name not in self.gates:
+            raise ValueError(f"{self.label} gate must be one of {', '.join(self.gates)}, got {name!r}.")
+        c = self.hidden_channels
+        i = self.gates.index(name)
+        return slice(i * c, (i + 1) * c)
+
+
+class ConvGRUCell(_GatedConvCell):
+    """Convolutional GRU cell, eq. 4 (Ballas et al. 2015)::
+
+        z_t = sigmoid(W_xz * X_t + W_hz * H_{t-1} + b_z)
+        r_t = sigmoid(W_xr * X_t + W_hr * H_{t-1} + b_r)
+        h~_t = act(W_x * X_t + W_h * (r_t o H_{t-1}) + b_h)      act = tanh | elu
+        H_t = (1 - z_t) o H_{t-1} + z_t o h~_t
+
+    The input convolutions of the three gates are one ``Conv2d`` (``conv_x``, output
+    channels ordered z, r, h, holding the biases), the hidden convolutions of z and r
+    another (``conv_h``), and ``W_h`` a third (``conv_hc``, it acts on ``r o H``). Use
+    :meth:`gate` to address one gate's weights.
+    """
+
+    gates = ("z", "r", "h")
+    label = "ConvGRU"
+    hidden_gates = 2  # z, r; the candidate's W_h acts on r o H (conv_hc)
+    num_states = 1
+
+    def __init__(
+        self, input_channels: int, hidden_channels: int, kernel_size: int = 3, activation: str = "tanh"
+    ):
+        super().__init__(input_channels, hidden_channels, kernel_size, activation)
         self.conv_hc = nn.Conv2d(
-            hidden_channels, hidden_channels, kernel_size, padding=pad, bias=False
+            hidden_channels, hidden_channels, kernel_size, padding=kernel_size // 2, bias=False
         )
 
     def gate(self, name: str) -> GateWeights:
         """``(W_x, W_h, b)`` of gate ``name`` in ``{"z", "r", "h"}`` (``"h"`` = the candidate h~) as views."""
-        if name not in self.gates:
-            raise ValueError(f"ConvGRU gate must be one of {', '.join(self.gates)}, got {name!r}.")
-        c = self.hidden_channels
-        i = self.gates.index(name)
-        rows = slice(i * c, (i + 1) * c)
+        rows = self._rows(name)
         w_h = self.conv_hc.weight if name == "h" else self.conv_h.weight[rows]
         return GateWeights(self.conv_x.weight[rows], w_h, self.conv_x.bias[rows])
 
@@ -142,7 +169,7 @@ class ConvGRUCell(nn.Module):
         return (self(x, state[0]),)
 
 
-class ConvLSTMCell(nn.Module):
+class ConvLSTMCell(_GatedConvCell):
     """Convolutional LSTM cell, eq. 3 (the cell of Zhang et al. 2019, no peephole terms)::
 
         f_t = sigmoid(W_xf * X_t + W_hf * H_{t-1} + b_f)
@@ -161,34 +188,13 @@ class ConvLSTMCell(nn.Module):
     """
 
     gates = ("f", "i", "o", "c")
+    label = "ConvLSTM"
+    hidden_gates = 4
     num_states = 2
-
-    def __init__(
-        self,
-        input_channels: int,
-        hidden_channels: int,
-        kernel_size: int = 3,
-        activation: str = "tanh",
-    ):
-        super().__init__()
-        _check_kernel(kernel_size)
-        self.input_channels = input_channels
-        self.hidden_channels = hidden_channels
-        self.activation = activation
-        self._act = _activation(activation)
-        pad = kernel_size // 2
-        self.conv_x = nn.Conv2d(input_channels, 4 * hidden_channels, kernel_size, padding=pad)
-        self.conv_h = nn.Conv2d(
-            hidden_channels, 4 * hidden_channels, kernel_size, padding=pad, bias=False
-        )
 
     def gate(self, name: str) -> GateWeights:
         """``(W_x, W_h, b)`` of gate ``name`` in ``{"f", "i", "o", "c"}`` (``"c"`` = the candidate C~) as views."""
-        if name not in self.gates:
-            raise ValueError(f"ConvLSTM gate must be one of {', '.join(self.gates)}, got {name!r}.")
-        c = self.hidden_channels
-        i = self.gates.index(name)
-        rows = slice(i * c, (i + 1) * c)
+        rows = self._rows(name)
         return GateWeights(
             self.conv_x.weight[rows], self.conv_h.weight[rows], self.conv_x.bias[rows]
         )
