@@ -77,6 +77,45 @@ def synthesize(
     Raises:
         ValueError: for an unknown scene, a layout the scene cannot be written in, or sizes < 1.
     """
+    layout = _checked_layout(scene, layout, sequences, frames, height, width)
+
+    from depthstream.data.synth.renderer import render_sequence  # lazy: heavy, optional here
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names: list[str] = []
+    rendered = []
+    date_K: list[tuple[str, np.ndarray]] = []
+    for i, render_seed in enumerate(
+        tqdm(sequence_seeds(seed, sequences), desc=f"synth {scene}", disable=not progress)
+    ):
+        seq = render_sequence(
+            scene, frames, height, width, render_seed, device=device, progress=False
+        )
+        names.append(
+            _write_sequence(out, scene, layout, i, sequences, seq, date_K, velodyne, gray, device)
+        )
+        rendered.append(seq if layout == "kitti_stereo2015" else None)
+
+    splits = holdout_splits(names, [frames] * sequences)
+    if scene == "driving":
+        write_split_files(out / "splits", splits)
+    else:
+        write_split_files(out / "splits", splits, frame_offset=1, separator="\t")
+
+    if layout == "kitti_stereo2015":
+        _write_stereo2015_tests(out, names, splits, rendered, frames)
+    return out
+
+
+def _checked_layout(
+    scene: str, layout: str | None, sequences: int, frames: int, height: int, width: int
+) -> str:
+    """The layout to write (``layout`` or the scene's default) after checking the request.
+
+    Raises:
+        ValueError: an unknown scene, a layout the scene cannot be written in, or sizes < 1.
+    """
     if scene not in SCENES:
         raise ValueError(f"Unknown scene {scene!r}; expected one of {', '.join(SCENES)}.")
     layout = layout or LAYOUTS[scene][0]
@@ -94,59 +133,63 @@ def synthesize(
             raise ValueError(f"{name} must be at least 1, got {value}.")
     if layout == "kitti_stereo2015" and frames < 2:
         raise ValueError("kitti_stereo2015 needs at least 2 frames per sequence.")
+    return layout
 
-    from depthstream.data.synth.renderer import render_sequence  # lazy: heavy, optional here
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    names: list[str] = []
-    rendered = []
-    date_K: list[tuple[str, np.ndarray]] = []
-    for i, render_seed in enumerate(
-        tqdm(sequence_seeds(seed, sequences), desc=f"synth {scene}", disable=not progress)
-    ):
-        seq = render_sequence(
-            scene, frames, height, width, render_seed, device=device, progress=False
-        )
-        if layout == "cityscapes":
-            folder = holdout_roles(sequences)[i]  # Cityscapes' split folders hold the splits out
-            write_cityscapes(out, folder, CITYSCAPES_CITY, i + 1, seq)
-            names.append(f"{folder}/{CITYSCAPES_CITY}/{CITYSCAPES_CITY}_{i + 1:06d}")
-        elif scene == "driving":
-            date = next((d for d, K in date_K if np.allclose(K, seq.K)), None)
-            if date is None:
-                if len(date_K) == len(KITTI_DATES):
-                    raise ValueError(
-                        "The renderer produced more distinct intrinsics than KITTI has dates."
-                    )
-                date = KITTI_DATES[len(date_K)]
-                date_K.append((date, np.asarray(seq.K)))
-            scans = (
-                [simulate_velodyne(seq, f, device=device) for f in range(frames)]
-                if velodyne
-                else None
-            )
-            drive = write_kitti_raw(out, date, i + 1, seq, scans, gray=gray)
-            names.append(f"{date}/{drive.name}")
-        else:
-            write_scared(out, i + 1, 1, seq)
-            names.append(f"dataset{i + 1}/keyframe1")
-        rendered.append(seq if layout == "kitti_stereo2015" else None)
+def _kitti_date(date_K: list[tuple[str, np.ndarray]], K: np.ndarray) -> str:
+    """The KITTI date of intrinsics ``K``: the one already given to equal intrinsics, else
+    the next unused date of :data:`KITTI_DATES` (appended to ``date_K``)."""
+    date = next((d for d, K_d in date_K if np.allclose(K_d, K)), None)
+    if date is None:
+        if len(date_K) == len(KITTI_DATES):
+            raise ValueError("The renderer produced more distinct intrinsics than KITTI has dates.")
+        date = KITTI_DATES[len(date_K)]
+        date_K.append((date, np.asarray(K)))
+    return date
 
-    splits = holdout_splits(names, [frames] * sequences)
+
+def _write_sequence(
+    out: Path,
+    scene: str,
+    layout: str,
+    i: int,
+    sequences: int,
+    seq,
+    date_K: list[tuple[str, np.ndarray]],
+    velodyne: bool,
+    gray: bool,
+    device: str,
+) -> str:
+    """Write rendered sequence ``i`` (0-based) in ``layout`` under ``out``; returns its name
+    in the split files (``<folder>/<city>/<city>_%06d``, ``<date>/<drive>`` or
+    ``dataset<i>/keyframe1``)."""
+    if layout == "cityscapes":
+        folder = holdout_roles(sequences)[i]  # Cityscapes' split folders hold the splits out
+        write_cityscapes(out, folder, CITYSCAPES_CITY, i + 1, seq)
+        return f"{folder}/{CITYSCAPES_CITY}/{CITYSCAPES_CITY}_{i + 1:06d}"
     if scene == "driving":
-        write_split_files(out / "splits", splits)
-    else:
-        write_split_files(out / "splits", splits, frame_offset=1, separator="\t")
+        date = _kitti_date(date_K, seq.K)
+        frames = len(seq.rgb)
+        scans = (
+            [simulate_velodyne(seq, f, device=device) for f in range(frames)] if velodyne else None
+        )
+        drive = write_kitti_raw(out, date, i + 1, seq, scans, gray=gray)
+        return f"{date}/{drive.name}"
+    write_scared(out, i + 1, 1, seq)
+    return f"dataset{i + 1}/keyframe1"
 
-    if layout == "kitti_stereo2015":
-        test_sequences = sorted({names.index(e.sequence) for e in splits["test"]})
-        image_id = 0
-        for i in test_sequences:
-            for f in range(0, frames - 1, 2):
-                write_kitti_stereo2015(out / "kitti_stereo2015", image_id, rendered[i], frame=f)
-                image_id += 1
-    return out
+
+def _write_stereo2015_tests(
+    out: Path, names: list[str], splits: dict, rendered: list, frames: int
+) -> None:
+    """The KITTI 2015 tree ``out/kitti_stereo2015`` from the test sequences only: consecutive
+    frame pairs ``(0, 1), (2, 3), ...``, one image id each."""
+    test_sequences = sorted({names.index(e.sequence) for e in splits["test"]})
+    image_id = 0
+    for i in test_sequences:
+        for f in range(0, frames - 1, 2):
+            write_kitti_stereo2015(out / "kitti_stereo2015", image_id, rendered[i], frame=f)
+            image_id += 1
 
 
 __all__ = ["KITTI_DATES", "LAYOUTS", "SCENES", "sequence_seeds", "synthesize"]

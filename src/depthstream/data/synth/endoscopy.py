@@ -253,6 +253,20 @@ class EndoscopyScene:
         """
         o = origins.to(self.device, torch.float32)
         d = directions.to(self.device, torch.float32)
+        hit_t, lo_t, state = self._sphere_trace(o, d, eps, max_steps)
+        return self._bisect_overshoots(o, d, hit_t, lo_t, state)
+
+    def _sphere_trace(
+        self, o: Tensor, d: Tensor, eps: float, max_steps: int
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """March ``(N, 3)`` rays ``o + t d`` (see :meth:`intersect`), compacting the set of
+        marching rays as they finish.
+
+        Returns:
+            ``(N,)`` each: the last ``t`` (the hit on the surface, or the first ``t`` inside
+            the tissue for an overshoot), the last ``t`` still inside the cavity, and the
+            state: 1 on the surface, 2 overshot, 3 lost (beyond the cavity or out of steps).
+        """
         n = o.shape[0]
         dev = self.device
         hit_t = torch.full((n,), float("inf"), device=dev)
@@ -301,6 +315,14 @@ class EndoscopyScene:
                     da[keep],
                 )
         retire(torch.zeros_like(st, dtype=torch.bool))
+        return hit_t, lo_t, state
+
+    def _bisect_overshoots(
+        self, o: Tensor, d: Tensor, hit_t: Tensor, lo_t: Tensor, state: Tensor
+    ) -> Tensor:
+        """``(N,)`` hit distances from :meth:`_sphere_trace`'s output: surface hits as they
+        are, overshooting rays bisected between ``lo_t`` and ``hit_t`` to the crossing, inf
+        for the lost ones."""
         result = torch.where(state == 1, hit_t, torch.full_like(hit_t, float("inf")))
         over = (state == 2).nonzero().squeeze(1)
         if over.numel():

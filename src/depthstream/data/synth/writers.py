@@ -173,6 +173,66 @@ def _write_sensor_timestamps(drive_dir: Path, stamps: list[str], folders: list[s
             write_lines(drive_dir / folder / "timestamps_end.txt", stamps)
 
 
+def _write_date_calibration(
+    date_dir: Path, seq, size: tuple[int, int], T_cam_velo: np.ndarray
+) -> tuple[dict, dict, dict]:
+    """Write (or check against the date's existing files) ``calib_cam_to_cam.txt``,
+    ``calib_velo_to_cam.txt`` and ``calib_imu_to_velo.txt`` for ``seq`` at ``size``
+    ``(height, width)``; returns those three calibrations' entries."""
+    baseline = float(seq.baseline) if seq.baseline is not None else KITTI_BASELINE
+    cam_to_cam = kitti_cam_to_cam(seq.K, size, baseline)
+    velo_to_cam = {
+        "calib_time": _CALIB_TIME,
+        "R": np.asarray(T_cam_velo)[:3, :3],
+        "T": np.asarray(T_cam_velo)[:3, 3],
+        "delta_f": np.zeros(2),
+        "delta_c": np.zeros(2),
+    }
+    imu_to_velo = {"calib_time": _CALIB_TIME, "R": _T_VELO_IMU[:3, :3], "T": _T_VELO_IMU[:3, 3]}
+    for name, entries in (
+        ("calib_cam_to_cam.txt", cam_to_cam),
+        ("calib_velo_to_cam.txt", velo_to_cam),
+        ("calib_imu_to_velo.txt", imu_to_velo),
+    ):
+        _check_same_calibration(date_dir / name, entries)
+        write_kitti_calib(date_dir / name, entries)
+    return cam_to_cam, velo_to_cam, imu_to_velo
+
+
+def _write_drive_frames(
+    drive_dir: Path, seq, velodyne_scans: list[np.ndarray] | None, gray: bool
+) -> None:
+    """Per frame: ``image_02`` / ``image_03`` PNGs and their ``proj_depth/groundtruth``
+    (16-bit, from the dense depth), grayscale ``image_00`` / ``image_01`` when ``gray``, and
+    ``velodyne_points/data/%010d.bin`` when scans are given."""
+    views = [("02", seq.rgb, seq.depth), ("03", seq.rgb_right, seq.depth_right)]
+    for frame in range(seq.rgb.shape[0]):
+        name = f"{frame:010d}"
+        for cam, rgb, depth in views:
+            if rgb is not None:
+                _write_png(
+                    drive_dir / f"image_{cam}" / "data" / f"{name}.png",
+                    np.asarray(rgb[frame], dtype=np.uint8),
+                )
+            if depth is not None:
+                _write_png(
+                    drive_dir / "proj_depth" / "groundtruth" / f"image_{cam}" / f"{name}.png",
+                    encode_png_uint16(depth[frame]),
+                )
+        for cam, rgb in (("00", seq.rgb), ("01", seq.rgb_right)):
+            if gray and rgb is not None:
+                _write_gray_png(
+                    drive_dir / f"image_{cam}" / "data" / f"{name}.png",
+                    np.asarray(rgb[frame], dtype=np.uint8),
+                )
+        if velodyne_scans is not None:
+            path = drive_dir / "velodyne_points" / "data" / f"{name}.bin"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            np.ascontiguousarray(velodyne_scans[frame], dtype=np.float32).reshape(-1, 4).tofile(
+                path
+            )
+
+
 def write_kitti_raw(
     root: str | Path,
     date: str,
@@ -211,51 +271,12 @@ def write_kitti_raw(
     if velodyne_scans is not None and len(velodyne_scans) != num_frames:
         raise ValueError(f"velodyne_scans has {len(velodyne_scans)} scans for {num_frames} frames.")
     date_dir = Path(root) / date
-    baseline = float(seq.baseline) if seq.baseline is not None else KITTI_BASELINE
-    cam_to_cam = kitti_cam_to_cam(seq.K, (height, width), baseline)
-    velo_to_cam = {
-        "calib_time": _CALIB_TIME,
-        "R": np.asarray(T_cam_velo)[:3, :3],
-        "T": np.asarray(T_cam_velo)[:3, 3],
-        "delta_f": np.zeros(2),
-        "delta_c": np.zeros(2),
-    }
-    imu_to_velo = {"calib_time": _CALIB_TIME, "R": _T_VELO_IMU[:3, :3], "T": _T_VELO_IMU[:3, 3]}
-    for name, entries in (
-        ("calib_cam_to_cam.txt", cam_to_cam),
-        ("calib_velo_to_cam.txt", velo_to_cam),
-        ("calib_imu_to_velo.txt", imu_to_velo),
-    ):
-        _check_same_calibration(date_dir / name, entries)
-        write_kitti_calib(date_dir / name, entries)
+    cam_to_cam, velo_to_cam, imu_to_velo = _write_date_calibration(
+        date_dir, seq, (height, width), T_cam_velo
+    )
 
     drive_dir = date_dir / f"{date}_drive_{drive:04d}_sync"
-    views = [("02", seq.rgb, seq.depth), ("03", seq.rgb_right, seq.depth_right)]
-    for frame in range(num_frames):
-        name = f"{frame:010d}"
-        for cam, rgb, depth in views:
-            if rgb is not None:
-                _write_png(
-                    drive_dir / f"image_{cam}" / "data" / f"{name}.png",
-                    np.asarray(rgb[frame], dtype=np.uint8),
-                )
-            if depth is not None:
-                _write_png(
-                    drive_dir / "proj_depth" / "groundtruth" / f"image_{cam}" / f"{name}.png",
-                    encode_png_uint16(depth[frame]),
-                )
-        for cam, rgb in (("00", seq.rgb), ("01", seq.rgb_right)):
-            if gray and rgb is not None:
-                _write_gray_png(
-                    drive_dir / f"image_{cam}" / "data" / f"{name}.png",
-                    np.asarray(rgb[frame], dtype=np.uint8),
-                )
-        if velodyne_scans is not None:
-            path = drive_dir / "velodyne_points" / "data" / f"{name}.bin"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            np.ascontiguousarray(velodyne_scans[frame], dtype=np.float32).reshape(-1, 4).tofile(
-                path
-            )
+    _write_drive_frames(drive_dir, seq, velodyne_scans, gray)
     poses = np.asarray(seq.poses, dtype=np.float64)
     (drive_dir / "poses.txt").write_text("".join(_fmt(p[:3, :4]) + "\n" for p in poses))
     stamps = kitti_timestamps(drive_start_time(date, drive), num_frames, frame_rate)
