@@ -9,6 +9,7 @@ fusion mesh, while this renders one in well under a second on a CPU.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,40 @@ def rasterize(
     n_pix = width * height
     zbuf = torch.full((n_pix,), math.inf, dtype=torch.float32)
     img = torch.tensor(background, dtype=torch.float32).repeat(n_pix, 1)
+    tris = _setup_triangles(verts_px, depth, faces, face_colors, width, height)
+    _splat_tiny_triangles(tris, zbuf, img, width, height)
+    _fill_triangles(tris, zbuf, img, width, max_candidates)
+    image = img.round().clamp(0, 255).to(torch.uint8).reshape(height, width, 3)
+    return image, zbuf.reshape(height, width)
+
+
+@dataclass
+class _Triangles:
+    """Non-degenerate projected triangles, ``(F,)`` or ``(F, 3)`` each: corner pixel
+    coordinates ``x``, ``y`` (float64), depths ``tz``, colours ``cols`` ``(F, 3, 3)``, the
+    first covered pixel ``(bx0, by0)``, the last pixel offsets ``ex``, ``ey`` from it, the
+    square ``extent`` (``<= 0``: no pixel centre covered) and the barycentric planes
+    ``w_k = A_k·ox + B_k·oy + C_k`` in the pixel offset ``(ox, oy)`` from ``(bx0, by0)``."""
+
+    x: Tensor
+    y: Tensor
+    tz: Tensor
+    cols: Tensor
+    bx0: Tensor
+    by0: Tensor
+    ex: Tensor
+    ey: Tensor
+    extent: Tensor
+    A: Tensor
+    B: Tensor
+    C: Tensor
+
+
+def _setup_triangles(
+    verts_px: Tensor, depth: Tensor, faces: Tensor, face_colors: Tensor, width: int, height: int
+) -> _Triangles:
+    """Drop degenerate faces and compute each face's pixel box and barycentric planes (in
+    local coordinates relative to the box corner, to stay exact in float32)."""
     tri = verts_px.to(torch.float64)[faces]  # (F, 3, 2)
     tz = depth.to(torch.float32)[faces]  # (F, 3)
     cols = face_colors.to(torch.float32)
@@ -110,33 +145,48 @@ def rasterize(
     ex = torch.floor(x.max(1).values).clamp(max=width - 1) - bx0  # last pixel offsets
     ey = torch.floor(y.max(1).values).clamp(max=height - 1) - by0
     extent = torch.maximum(ex, ey) + 1  # <= 0: covers no pixel centre
-    # Barycentric weights are affine in the pixel offset (ox, oy) from (bx0, by0):
-    # w_k = A_k·ox + B_k·oy + C_k, computed in local coordinates to stay exact in float32.
     xl, yl = x - bx0[:, None], y - by0[:, None]
     i1, i2 = [1, 2, 0], [2, 0, 1]
     A = ((yl[:, i1] - yl[:, i2]) / area[:, None]).float()
     B = ((xl[:, i2] - xl[:, i1]) / area[:, None]).float()
     C = ((xl[:, i1] * yl[:, i2] - xl[:, i2] * yl[:, i1]) / area[:, None]).float()
+    return _Triangles(x, y, tz, cols, bx0, by0, ex, ey, extent, A, B, C)
 
-    def merge(pixel: Tensor, z: Tensor, rgb: Tensor) -> None:
-        best = torch.full((n_pix,), math.inf, dtype=torch.float32)
-        best.scatter_reduce_(0, pixel, z, reduce="amin")
-        win = (z <= best[pixel]) & (z < zbuf[pixel])
-        img[pixel[win]] = rgb[win]
-        torch.minimum(zbuf, best, out=zbuf)
 
-    # Triangles that cover no pixel centre: one splat at the centroid.
-    tiny = extent <= 0
+def _merge(zbuf: Tensor, img: Tensor, pixel: Tensor, z: Tensor, rgb: Tensor) -> None:
+    """Z-test fragments ``(M,)`` at flat ``pixel`` indices into ``zbuf`` ``(P,)`` and ``img``
+    ``(P, 3)`` in place: per pixel the nearest fragment wins if it beats the buffer."""
+    best = torch.full((zbuf.numel(),), math.inf, dtype=torch.float32)
+    best.scatter_reduce_(0, pixel, z, reduce="amin")
+    win = (z <= best[pixel]) & (z < zbuf[pixel])
+    img[pixel[win]] = rgb[win]
+    torch.minimum(zbuf, best, out=zbuf)
+
+
+def _splat_tiny_triangles(
+    t: _Triangles, zbuf: Tensor, img: Tensor, width: int, height: int
+) -> None:
+    """Triangles that cover no pixel centre: one fragment at the centroid (mean depth and
+    colour), so dense meshes show no pin-holes."""
+    tiny = t.extent <= 0
     if bool(tiny.any()):
-        cx = torch.floor(x[tiny].mean(1) + 0.5)
-        cy = torch.floor(y[tiny].mean(1) + 0.5)
+        cx = torch.floor(t.x[tiny].mean(1) + 0.5)
+        cy = torch.floor(t.y[tiny].mean(1) + 0.5)
         ok = (cx >= 0) & (cx < width) & (cy >= 0) & (cy < height)
-        merge((cy[ok] * width + cx[ok]).long(), tz[tiny][ok].mean(1), cols[tiny][ok].mean(1))
+        pixel = (cy[ok] * width + cx[ok]).long()
+        _merge(zbuf, img, pixel, t.tz[tiny][ok].mean(1), t.cols[tiny][ok].mean(1))
 
+
+def _fill_triangles(
+    t: _Triangles, zbuf: Tensor, img: Tensor, width: int, max_candidates: int
+) -> None:
+    """Covered pixel centres of every triangle, tested in buckets of equal power-of-two
+    square size (at most ``max_candidates`` pixel tests at once), barycentric depth and
+    colour merged into the buffers."""
     side = 1
-    max_extent = int(extent.max()) if extent.numel() else 0
+    max_extent = int(t.extent.max()) if t.extent.numel() else 0
     while side // 2 < max_extent:
-        bucket = torch.nonzero((extent > side // 2) & (extent <= side)).squeeze(1)
+        bucket = torch.nonzero((t.extent > side // 2) & (t.extent <= side)).squeeze(1)
         step = max(1, max_candidates // (side * side))
         oy, ox = torch.meshgrid(
             torch.arange(side, dtype=torch.float32),
@@ -146,20 +196,20 @@ def rasterize(
         ox, oy = ox.reshape(1, 1, -1), oy.reshape(1, 1, -1)
         for s in range(0, bucket.numel(), step):
             f = bucket[s : s + step]
-            w = A[f, :, None] * ox + B[f, :, None] * oy + C[f, :, None]  # (n, 3, side²)
-            inside = (w >= -1e-6).all(dim=1) & (ox[:, 0] <= ex[f, None]) & (oy[:, 0] <= ey[f, None])
+            w = t.A[f, :, None] * ox + t.B[f, :, None] * oy + t.C[f, :, None]  # (n, 3, side²)
+            inside = (
+                (w >= -1e-6).all(dim=1) & (ox[:, 0] <= t.ex[f, None]) & (oy[:, 0] <= t.ey[f, None])
+            )
             fi, ci = torch.nonzero(inside, as_tuple=True)
             if fi.numel() == 0:
                 continue
             g = f[fi]  # face of each covered pixel
             bary = w[fi, :, ci]  # (M, 3)
-            z = (bary * tz[g]).sum(1)
-            rgb = (bary[:, :, None] * cols[g]).sum(1)
-            pixel = (by0[g] + oy[0, 0, ci]) * width + bx0[g] + ox[0, 0, ci]
-            merge(pixel.long(), z, rgb)
+            z = (bary * t.tz[g]).sum(1)
+            rgb = (bary[:, :, None] * t.cols[g]).sum(1)
+            pixel = (t.by0[g] + oy[0, 0, ci]) * width + t.bx0[g] + ox[0, 0, ci]
+            _merge(zbuf, img, pixel.long(), z, rgb)
         side *= 2
-    image = img.round().clamp(0, 255).to(torch.uint8).reshape(height, width, 3)
-    return image, zbuf.reshape(height, width)
 
 
 def render_preview(
