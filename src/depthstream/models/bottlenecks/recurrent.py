@@ -209,6 +209,87 @@ def _arg_error(name: str, message: str) -> ConfigError:
     return ConfigError(f"config field 'model.bottleneck_args.{name}' {message}")
 
 
+def _checked_arguments(
+    in_channels: list[int],
+    cell: str,
+    num_layers: int | None,
+    hidden_channels: int | Sequence[int] | None,
+    kernel_size: int,
+    activation: str,
+    modification: str,
+    attention_k: int,
+    learnable_h0: bool,
+    h0_size: list[int] | None,
+) -> tuple[int, list[int]]:
+    """Check :class:`RecurrentBottleneck`'s arguments (one :class:`ConfigError` sentence naming
+    the ``model.bottleneck_args`` field) and resolve the defaults.
+
+    Returns:
+        ``(num_layers, widths)``: 2 layers for attention, else 1 unless given; one hidden
+        width per layer (default: the deepest encoder level's channels).
+    """
+    if not in_channels:
+        raise ValueError("in_channels must list the encoder's channels per level.")
+    if cell not in CELLS:
+        raise _arg_error("cell", f"is {cell!r}; choose one of {', '.join(CELLS)}.")
+    if modification not in MODIFICATIONS:
+        raise _arg_error(
+            "modification", f"is {modification!r}; choose one of {', '.join(MODIFICATIONS)}."
+        )
+    if activation not in ACTIVATIONS:
+        raise _arg_error(
+            "activation", f"is {activation!r}; choose one of {', '.join(ACTIVATIONS)}."
+        )
+    if not isinstance(kernel_size, int) or kernel_size < 1 or kernel_size % 2 == 0:
+        raise _arg_error("kernel_size", f"must be a positive odd integer, got {kernel_size!r}.")
+    if num_layers is None:
+        num_layers = 2 if modification == "attention" else 1
+    if num_layers not in (1, 2):
+        raise _arg_error("num_layers", f"must be 1 or 2, got {num_layers!r}.")
+    if modification == "attention" and num_layers != 2:
+        raise _arg_error(
+            "num_layers", "must be 2 for modification 'attention' (eqs. 9-12 use two layers)."
+        )
+    if not isinstance(attention_k, int) or attention_k < 1:
+        raise _arg_error("attention_k", f"must be a positive integer, got {attention_k!r}.")
+    if hidden_channels is None:
+        hidden_channels = in_channels[-1]
+    widths = (
+        [hidden_channels] * num_layers
+        if isinstance(hidden_channels, int)
+        else list(hidden_channels)
+    )
+    if len(widths) != num_layers or any(
+        not isinstance(c, int) or isinstance(c, bool) or c < 1 for c in widths
+    ):
+        raise _arg_error(
+            "hidden_channels",
+            f"must be a positive integer or a list of {num_layers} (one per layer), "
+            f"got {hidden_channels!r}.",
+        )
+    if h0_size is not None:
+        if not learnable_h0:
+            raise _arg_error("h0_size", "is only used with learnable_h0: true.")
+        if len(h0_size) != 2 or any(not isinstance(s, int) or s < 1 for s in h0_size):
+            raise _arg_error(
+                "h0_size", f"must be [height, width] of the deepest feature, got {h0_size!r}."
+            )
+    return num_layers, widths
+
+
+def _state_names(cell: str, num_layers: int, modification: str) -> tuple[str, ...]:
+    """Names of the state tensors: ``h<l>`` (and ``c<l>`` for ConvLSTM) per layer, then
+    ``past_h1``, ``past_h2``, ``past_valid`` for the attention's memory."""
+    names: list[str] = []
+    for layer in range(1, num_layers + 1):
+        names.append(f"h{layer}")
+        if cell == "convlstm":
+            names.append(f"c{layer}")
+    if modification == "attention":
+        names += ["past_h1", "past_h2", "past_valid"]
+    return tuple(names)
+
+
 class RecurrentBottleneck(nn.Module):
     """ConvGRU / ConvLSTM on the deepest encoder level, eqs. 6-7, with the paper's modifications 1-3.
 
@@ -256,52 +337,18 @@ class RecurrentBottleneck(nn.Module):
         h0_trainable: bool = True,
     ):
         super().__init__()
-        if not in_channels:
-            raise ValueError("in_channels must list the encoder's channels per level.")
-        if cell not in CELLS:
-            raise _arg_error("cell", f"is {cell!r}; choose one of {', '.join(CELLS)}.")
-        if modification not in MODIFICATIONS:
-            raise _arg_error(
-                "modification", f"is {modification!r}; choose one of {', '.join(MODIFICATIONS)}."
-            )
-        if activation not in ACTIVATIONS:
-            raise _arg_error(
-                "activation", f"is {activation!r}; choose one of {', '.join(ACTIVATIONS)}."
-            )
-        if not isinstance(kernel_size, int) or kernel_size < 1 or kernel_size % 2 == 0:
-            raise _arg_error("kernel_size", f"must be a positive odd integer, got {kernel_size!r}.")
-        if num_layers is None:
-            num_layers = 2 if modification == "attention" else 1
-        if num_layers not in (1, 2):
-            raise _arg_error("num_layers", f"must be 1 or 2, got {num_layers!r}.")
-        if modification == "attention" and num_layers != 2:
-            raise _arg_error(
-                "num_layers", "must be 2 for modification 'attention' (eqs. 9-12 use two layers)."
-            )
-        if not isinstance(attention_k, int) or attention_k < 1:
-            raise _arg_error("attention_k", f"must be a positive integer, got {attention_k!r}.")
-        if hidden_channels is None:
-            hidden_channels = in_channels[-1]
-        widths = (
-            [hidden_channels] * num_layers
-            if isinstance(hidden_channels, int)
-            else list(hidden_channels)
+        num_layers, widths = _checked_arguments(
+            in_channels,
+            cell,
+            num_layers,
+            hidden_channels,
+            kernel_size,
+            activation,
+            modification,
+            attention_k,
+            learnable_h0,
+            h0_size,
         )
-        if len(widths) != num_layers or any(
-            not isinstance(c, int) or isinstance(c, bool) or c < 1 for c in widths
-        ):
-            raise _arg_error(
-                "hidden_channels",
-                f"must be a positive integer or a list of {num_layers} (one per layer), "
-                f"got {hidden_channels!r}.",
-            )
-        if h0_size is not None:
-            if not learnable_h0:
-                raise _arg_error("h0_size", "is only used with learnable_h0: true.")
-            if len(h0_size) != 2 or any(not isinstance(s, int) or s < 1 for s in h0_size):
-                raise _arg_error(
-                    "h0_size", f"must be [height, width] of the deepest feature, got {h0_size!r}."
-                )
 
         cell_cls = ConvGRUCell if cell == "convgru" else ConvLSTMCell
         self.cell_type = cell
@@ -321,15 +368,8 @@ class RecurrentBottleneck(nn.Module):
         deepest = 2 * hidden if modification in ("concat", "attention") else hidden
         self.out_channels = list(in_channels[:-1]) + [deepest]
 
-        names: list[str] = []
-        for layer in range(1, num_layers + 1):
-            names.append(f"h{layer}")
-            if cell == "convlstm":
-                names.append(f"c{layer}")
-        self._num_cell_states = len(names)
-        if modification == "attention":
-            names += ["past_h1", "past_h2", "past_valid"]
-        self.state_names: tuple[str, ...] = tuple(names)
+        self._num_cell_states = num_layers * (2 if cell == "convlstm" else 1)
+        self.state_names: tuple[str, ...] = _state_names(cell, num_layers, modification)
 
         self.h0_size = None if h0_size is None else (int(h0_size[0]), int(h0_size[1]))
         if learnable_h0:
