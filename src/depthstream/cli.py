@@ -54,23 +54,8 @@ EPILOGS = {
 }
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="depthstream",
-        description="Learn dense depth from monocular video and turn it into 3D.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="<command>")
-
-    def add(name: str, help_text: str) -> argparse.ArgumentParser:
-        p = sub.add_parser(
-            name, help=help_text, description=help_text, epilog=EPILOGS.get(name),
-            formatter_class=argparse.RawDescriptionHelpFormatter,
-        )
-        p.add_argument("--quiet", action="store_true", help="no progress bars (results still go to stdout)")
-        return p
-
-    p = add("synth", "Render synthetic scenes into the real KITTI / SCARED on-disk layouts.")
+def _synth_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream synth``."""
     p.add_argument("--scene", choices=["driving", "endoscopy"], default="driving")
     p.add_argument("--out", required=True, help="output folder (the dataset root)")
     p.add_argument("--sequences", type=int, default=3)
@@ -85,13 +70,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-velodyne", action="store_true", help="driving: skip the simulated LiDAR scans")
     p.add_argument("--no-gray", action="store_true", help="driving: skip KITTI's grayscale cameras image_00 / image_01")
 
-    p = add("train", "Train a model from a YAML config with key=value overrides.")
+
+def _train_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream train``."""
     p.add_argument("--config", help="YAML config file (see configs/)")
     p.add_argument("overrides", nargs="*", help="key=value overrides, e.g. optim.lr=2e-4")
     p.add_argument("--resume", action="store_true", help="continue from last.pt in train.out_dir")
     p.add_argument("--report", action="store_true", help="also write <run>/report.html (learning curves)")
 
-    p = add("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.")
+
+def _evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream evaluate``."""
     p.add_argument("checkpoint")
     p.add_argument("--data", required=True, help="dataset root")
     p.add_argument("--format", default="kitti_raw", choices=["kitti_raw", "kitti_stereo2015", "scared", "cityscapes", "video"])
@@ -135,7 +124,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
                    help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
-    p = add("predict", "Predict depth for an image, a folder of images or a video.")
+
+def _predict_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream predict``."""
     p.add_argument("checkpoint")
     p.add_argument("input")
     p.add_argument("--out", default=None, help="output folder (default: <input>_depth beside the input)")
@@ -151,7 +142,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
                    help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
-    p = add("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.")
+
+def _reconstruct_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream reconstruct``."""
     p.add_argument("checkpoint", nargs="?", help="trained model (omit with --gt-depth --gt-pose)")
     p.add_argument("--input", help="a video file or a folder of frames")
     p.add_argument("--intrinsics", help="fx,fy,cx,cy at the input resolution, or a 3x3 text file (with --input)")
@@ -170,31 +163,88 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
                    help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
-    p = add("export", "Export a checkpoint to ONNX (state as explicit inputs/outputs for recurrent models).")
+
+def _export_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream export``."""
     p.add_argument("checkpoint")
     p.add_argument("--out", required=True, help="the .onnx file to write")
     p.add_argument("--height", type=int, default=0, help="input height (default: the training size)")
     p.add_argument("--width", type=int, default=0, help="input width (default: the training size)")
 
-    p = add("report", "Write one self-contained HTML report of a training run, evaluation or reconstruction folder.")
+
+def _report_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream report``."""
     p.add_argument("folder", help="a run folder (train.out_dir), an evaluation folder or a reconstruction folder")
     p.add_argument("--out", default=None, help="the HTML file to write (default: <folder>/report.html)")
     p.add_argument("--title", default=None, help="page title")
 
-    p = add("plot", "Draw learning curves (train / validation loss, validation metric per epoch) of runs as a PNG.")
+
+def _plot_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream plot``."""
     p.add_argument("runs", nargs="+", help="run folders (each with metrics.json); several are overlaid")
     p.add_argument("--out", default=None, help="the PNG (default: <run>/learning_curves.png; learning_curves.png for several runs)")
     p.add_argument("--metric", default="val_abs_rel", help="the validation field of the right panel")
 
-    p = add("benchmark", "Time the depth network's inference paths on this machine.")
+
+def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream benchmark``."""
     p.add_argument("--height", type=int, default=192)
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--encoder", default="resnet18")
 
-    p = add("quickstart", "The main job on built-in data: render, train, evaluate, write a depth video.")
+
+def _quickstart_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``depthstream quickstart``."""
     p.add_argument("--out", default="quickstart_out", help="where data, run and outputs go")
     p.add_argument("overrides", nargs="*", help="key=value overrides of configs/quickstart.yaml")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="depthstream",
+        description="Learn dense depth from monocular video and turn it into 3D.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="<command>")
+
+    def add(name: str, help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(
+            name, help=help_text, description=help_text, epilog=EPILOGS.get(name),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        p.add_argument("--quiet", action="store_true", help="no progress bars (results still go to stdout)")
+        return p
+
+    p = add("synth", "Render synthetic scenes into the real KITTI / SCARED on-disk layouts.")
+    _synth_arguments(p)
+
+    p = add("train", "Train a model from a YAML config with key=value overrides.")
+    _train_arguments(p)
+
+    p = add("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.")
+    _evaluate_arguments(p)
+
+    p = add("predict", "Predict depth for an image, a folder of images or a video.")
+    _predict_arguments(p)
+
+    p = add("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.")
+    _reconstruct_arguments(p)
+
+    p = add("export", "Export a checkpoint to ONNX (state as explicit inputs/outputs for recurrent models).")
+    _export_arguments(p)
+
+    p = add("report", "Write one self-contained HTML report of a training run, evaluation or reconstruction folder.")
+    _report_arguments(p)
+
+    p = add("plot", "Draw learning curves (train / validation loss, validation metric per epoch) of runs as a PNG.")
+    _plot_arguments(p)
+
+    p = add("benchmark", "Time the depth network's inference paths on this machine.")
+    _benchmark_arguments(p)
+
+    p = add("quickstart", "The main job on built-in data: render, train, evaluate, write a depth video.")
+    _quickstart_arguments(p)
     return parser
 
 
