@@ -94,6 +94,8 @@ ALL_FIELDS = "(fields: automasking, name, pose_encoder, pose_pretrained, smoothn
         ("data.layout_args={velodyne: camera_z}", "'data.layout_args.velodyne', which is not an argument of the "
                                                   "kitti_raw layout (fields: pixel_convention, velodyne_depth"),
         ("optim.step_size=0", "'optim.step_size' must be at least 1 or none"),
+        ("model.decoder_args=3", "'model.decoder_args' must be a mapping, got 3"),
+        ("objective=3", "override 'objective=3': config field 'objective' must be a mapping, got 3"),
     ],
 )
 def test_bad_values_are_one_sentence_naming_the_field(override, words):
@@ -134,9 +136,16 @@ def test_yaml_base_and_round_trip(tmp_path):
     assert load_config(tmp_path / "endo.yaml") == endo and endo.optim.step_size is None
 
 
-def test_missing_file_named():
-    with pytest.raises(ConfigError, match="does-not-exist.yaml"):
+def test_missing_or_unreadable_file_named(tmp_path):
+    with pytest.raises(ConfigError, match="config file 'does-not-exist.yaml' does not exist"):
         load_config("does-not-exist.yaml")
+    (tmp_path / "bad.yaml").write_text("a: [\n")
+    with pytest.raises(ConfigError, match=f"config file '{tmp_path / 'bad.yaml'}' is not valid YAML") as err:
+        load_config(tmp_path / "bad.yaml")
+    assert "\n" not in str(err.value)
+    (tmp_path / "list.yaml").write_text("- 1\n")
+    with pytest.raises(ConfigError, match="must hold a mapping at the top level"):
+        load_config(tmp_path / "list.yaml")
 
 
 # --------------------------------------------------------------------------- the shipped configs

@@ -715,7 +715,7 @@ def _read_yaml(path: Path) -> tuple[dict[str, Any], dict[str, str]]:
     try:
         values = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as err:
-        raise ConfigError(f"config file '{path}' is not valid YAML: {err}.") from None
+        raise ConfigError(f"config file '{path}' is not valid YAML: {' '.join(str(err).split())}.") from None
     if not isinstance(values, dict):
         raise ConfigError(f"config file '{path}' must hold a mapping at the top level.")
     base = values.pop("base", None)
