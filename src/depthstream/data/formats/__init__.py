@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import inspect
 import re
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from PIL import Image
@@ -30,6 +32,7 @@ FORMATS = ("kitti_raw", "kitti_stereo2015", "scared", "cityscapes", "video")
 
 _SIDES = {"l": "l", "r": "r", "2": "l", "3": "r"}
 _PIL_ERRORS = (OSError, SyntaxError, ValueError, Image.DecompressionBombError)
+_T = TypeVar("_T")
 
 
 def check_side(side: str) -> str:
@@ -39,20 +42,26 @@ def check_side(side: str) -> str:
     return side
 
 
+def _with_pil_image(path: str | Path, what: str, read: Callable[[Image.Image], _T]) -> _T:
+    """``read`` of the image file at ``path`` opened with PIL; a missing or undecodable file is
+    a :class:`DataFormatError` naming it (``what`` says what the file is)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(f"{what} file '{path}' is missing.")
+    try:
+        with Image.open(path) as im:
+            return read(im)
+    except _PIL_ERRORS as err:
+        raise DataFormatError(f"{what} file '{path}' is corrupt and cannot be decoded.") from err
+
+
 def read_rgb(path: str | Path, what: str = "Image") -> np.ndarray:
     """Decode an image file with PIL as ``(H, W, 3)`` uint8 RGB.
 
     Raises:
         DataFormatError: naming ``path`` when it is missing or cannot be decoded.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataFormatError(f"{what} file '{path}' is missing.")
-    try:
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB"), dtype=np.uint8).copy()
-    except _PIL_ERRORS as err:
-        raise DataFormatError(f"{what} file '{path}' is corrupt and cannot be decoded.") from err
+    return _with_pil_image(path, what, lambda im: np.asarray(im.convert("RGB"), dtype=np.uint8).copy())
 
 
 def image_size(path: str | Path, what: str = "Image") -> tuple[int, int]:
@@ -61,14 +70,7 @@ def image_size(path: str | Path, what: str = "Image") -> tuple[int, int]:
     Raises:
         DataFormatError: naming ``path`` when it is missing or not an image.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataFormatError(f"{what} file '{path}' is missing.")
-    try:
-        with Image.open(path) as im:
-            width, height = im.size
-    except _PIL_ERRORS as err:
-        raise DataFormatError(f"{what} file '{path}' is corrupt and cannot be decoded.") from err
+    width, height = _with_pil_image(path, what, lambda im: im.size)
     return height, width
 
 
@@ -78,15 +80,7 @@ def read_png_uint16(path: str | Path, what: str = "16-bit PNG") -> np.ndarray:
     Raises:
         DataFormatError: naming ``path`` when it is missing, corrupt or not 16-bit grayscale.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataFormatError(f"{what} file '{path}' is missing.")
-    try:
-        with Image.open(path) as im:
-            mode = im.mode
-            array = np.asarray(im)
-    except _PIL_ERRORS as err:
-        raise DataFormatError(f"{what} file '{path}' is corrupt and cannot be decoded.") from err
+    mode, array = _with_pil_image(path, what, lambda im: (im.mode, np.asarray(im)))
     if mode.startswith("I;16"):
         return array.astype(np.uint16)
     if (
