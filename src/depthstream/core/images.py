@@ -5,8 +5,9 @@ datasets, the predictors, the streamer, the losses' image pyramids, the endoscop
 evaluation and the report panels), so the numbers a network sees in training and at
 inference come from the same arithmetic: ``uint8 / 255`` in the requested dtype, then
 bilinear resizing with antialiasing (``torch.nn.functional.interpolate(mode="bilinear",
-align_corners=False, antialias=True)``, the filter of torchvision's ``transforms.Resize``
-that monodepth2's data loader uses).
+align_corners=False, antialias=True)``, what torchvision's ``transforms.Resize`` does to a
+tensor). monodepth2's data loader (``datasets/mono_dataset.py``) resizes PIL images with
+``Image.ANTIALIAS`` instead, a Lanczos filter: close, not equal.
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-# the image pyramid monodepth2 builds with ``transforms.Resize`` for each scale's smoothness term
+# each scale's image for its smoothness term (monodepth2's ``transforms.Resize`` pyramid, bilinear here)
 from depthstream.core.images import resize_antialiased as resize_image
 from depthstream.geometry import warp_by_depth_pose
 from depthstream.losses.appearance import (
