@@ -45,28 +45,17 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from depthstream.data.synth.driving_layout import (  # noqa: F401  (names of the scene's API)
+from depthstream.data.synth.driving_layout import (
     _MATERIALS,
-    LANE_X,
     MATERIALS,
-    ROAD_HALF_WIDTH,
-    SIDEWALK_HEIGHT,
-    SIDEWALK_OUTER,
-    TEXTURE_SIZE,
     DrivingWorld,
     _driving_textures,
     moving_cars,
     static_layout,
     trajectory,
 )
-from depthstream.data.synth.driving_shading import _GLASS, _HAZE, _MARKING, _ZENITH, shade  # noqa: F401
-from depthstream.data.synth.driving_visibility import (  # noqa: F401
-    MISS,
-    MISS_TEST,
-    argmin_slot,
-    column_rays,
-    level_visibility,
-)
+from depthstream.data.synth.driving_shading import _GLASS, shade  # noqa: F401  (_GLASS: tests)
+from depthstream.data.synth.driving_visibility import argmin_slot, column_rays, level_visibility
 from depthstream.data.synth.textures import TextureAtlas
 from depthstream.geometry import scale_intrinsics
 
