@@ -65,7 +65,7 @@ _CAR_COLOURS = [
 
 
 def _driving_textures(rng: np.random.Generator) -> list[np.ndarray]:
-    """One ``(S, S, 3)`` float32 albedo texture per material of :data:`MATERIALS`, in its order."""
+    """One ``(S, S, 3)`` albedo texture (``S = TEXTURE_SIZE``) per material of :data:`MATERIALS`, in its order."""
     s = TEXTURE_SIZE
     tex = {
         "asphalt": with_contrast(photo_texture("gravel", s), 0.45),
