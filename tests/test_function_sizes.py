@@ -15,15 +15,9 @@ MAX_LINES = 80
 
 # Functions still over MAX_LINES, each with the length it may not exceed. Remove an entry
 # when its function is split (test_allow_list_is_current says when).
-ALLOWED = {
-    # being split by issue 13's trainer item (fit as a loop over named steps)
-    "training/trainer.py::fit": 201,
-    # being split by issue 13's trainer item (frames -> depth and poses -> fusion -> export)
-    "reconstruction/pipeline.py::reconstruct_sequence": 222,
-    "reconstruction/pipeline.py::reconstruct_from_layout": 110,
-    # not split here: losses/monocular.py belongs to issue 13's mono branch this round
-    "losses/monocular.py::endoscopic_loss": 118,
-}
+#: functions allowed over the limit, with their length when allowed (none at present; an
+#: entry needs a comment saying why the function reads better whole)
+ALLOWED: dict[str, int] = {}
 
 
 def function_lengths(root: Path) -> dict[str, int]:

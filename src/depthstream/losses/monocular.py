@@ -5,7 +5,7 @@ one warp, :func:`depthstream.geometry.warp_by_depth_pose` — and compare with t
 photometric error, :func:`depthstream.losses.photometric.photometric_error`
 (``α (1 − SSIM)/2 + (1 − α) L1``, α = 0.85). Every decoder level's disparity is
 bilinearly upsampled to the input resolution before the warp (monodepth2's
-"full-resolution multi-scale"); depth is :func:`depthstream.models.depth_net.disp_to_depth`.
+"full-resolution multi-scale"); depth is :func:`depthstream.geometry.depth.disp_to_depth`.
 
 * :func:`monodepth2_loss` — Godard et al. 2019: per-pixel minimum reprojection over the
   sources, auto-masking of pixels that the un-warped source explains better (with the
@@ -141,7 +141,7 @@ def monodepth2_loss(
         disps: sigmoid maps ``(B, 1, H / 2^s, W / 2^s)``, finest first (``DepthNet``'s ``"disp"``).
         poses: ``S`` transforms ``T_source_target`` ``(B, 4, 4)``.
         K: ``(B, 3, 3)`` intrinsics at ``(H, W)``.
-        min_depth, max_depth: bounds of :func:`~depthstream.models.depth_net.disp_to_depth`.
+        min_depth, max_depth: bounds of :func:`~depthstream.geometry.depth.disp_to_depth`.
         smoothness_weight: 1e-3 in monodepth2.
         alpha: SSIM weight of the photometric error.
         automasking: use auto-masking (else the plain per-pixel minimum).
@@ -219,9 +219,9 @@ def endoscopic_loss(
         appearance: per source, ``n`` appearance flows ``(B, 3, h_i, w_i)`` (one per level);
             ``None`` disables the calibration and ``l_rs``, ``l_ax``.
         registered: per source, ``(B, 3, H, W)`` the source registered by the finest flow
-            (:func:`depthstream.models.flow.register`); needed by ``l_rs`` and ``l_ax``.
+            (:func:`depthstream.geometry.flow.register`); needed by ``l_rs`` and ``l_ax``.
         masks: per source, ``(B, 1, H, W)`` occlusion masks
-            (:func:`depthstream.models.flow.occlusion_mask`), or ``None``.
+            (:func:`depthstream.geometry.flow.occlusion_mask`), or ``None``.
         min_depth, max_depth: depth bounds (AF-SfMLearner: 0.1, 150).
         alpha: SSIM weight (0.85).
         lambdas: ``(λ1, λ2, λ3)`` for ``(l_rs, l_ax, l_es)``, default ``(0.1, 0.01, 0.001)``.
@@ -251,12 +251,8 @@ def endoscopic_loss(
         )
         level_flows = None if appearance is None else [a[i] for a in appearance]
         terms = endoscopic_level_terms(target, warped, disp, level_flows, registered, masks, alpha)
-        level = (
-            terms["photometric"]
-            + l1 * terms["residual_smoothness"]
-            + l2 * terms["auxiliary"]
-            + l3 * terms["depth_smoothness"]
-        )
+        level = terms["photometric"] + l1 * terms["residual_smoothness"]  # eq. 7 + l_ph
+        level = level + l2 * terms["auxiliary"] + l3 * terms["depth_smoothness"]
         for name, value in terms.items():
             out[f"{name}/{i}"] = value
             totals[name] = totals[name] + k * value
@@ -312,7 +308,7 @@ def endoscopic_level_terms(
 
     For each source ``j`` the target is calibrated by the level's appearance flow,
     ``I_t' = clip(I_t + A_δ M, 0, 1)``
-    (:func:`~depthstream.models.appearance.calibrate_brightness`); then
+    (:func:`~depthstream.geometry.brightness.calibrate_brightness`); then
 
     * ``l_ph = mean_M(α (1−SSIM(I_{s→t}, I_t'))/2 + (1−α)|I_{s→t} − I_t'|)``,
     * ``l_rs`` (eq. 9) and ``l_ax`` (eq. 10) against the registered source ``I_reg``,

@@ -230,7 +230,7 @@ class EndoscopicObjective(nn.Module):
     **Stage 2** (:meth:`depth_losses`): with the updated correspondence net in eval mode and
     without gradient (AF-SfMLearner's ``set_train``), each source is registered onto the
     target by the finest flow and the occlusion mask comes from the reverse flow
-    (:func:`~depthstream.models.flow.occlusion_mask`); registered images and masks are
+    (:func:`~depthstream.geometry.flow.occlusion_mask`); registered images and masks are
     detached. The appearance net sees ``(registered, target)``; poses use the ``"time"``
     order (:data:`POSE_ORDER`; AF-SfMLearner's ``"pairs"`` is :data:`AF_SFMLEARNER_POSE`);
     the loss is :func:`~depthstream.losses.monocular.endoscopic_loss` with
