@@ -125,7 +125,7 @@ def _driving_textures(rng: np.random.Generator) -> list[np.ndarray]:
         "leaves": with_contrast(np.flip(photo_texture("grass", s), axis=1).copy(), 1.0),
         "bark": stripe_texture(s, rng, periods=20),
         "metal": noise_texture(s, rng, contrast=0.06),
-        "paint": noise_texture(s, rng, contrast=0.03),
+        "paint": noise_texture(s, rng, contrast=0.25),
         "glass": noise_texture(s, rng, contrast=0.05),
         "rubber": noise_texture(s, rng, contrast=0.05),
     }
