@@ -219,8 +219,9 @@ def test_af_sfmlearner_pose_order_and_scale_learn_no_depth(cavity):
 
 # ----------------------------------------------------------------------------- monocular objectives
 #
-# Overfitting the monodepth2 objective on a driving sequence does not yet beat the constant
-# predictor (issue 17 stays open for it; docs/endoscopy.md says what was found). What is tested
+# Overfitting the monodepth2 objective on a driving sequence beats the constant predictor in
+# two of three seeds (test_monodepth2_objective_learns_median_scaled_depth at the end; issue 17
+# stays open for the rest; docs/endoscopy.md says what was found). What is tested
 # here is that both monocular losses have their minimum at the renderer's truth: with the exact depth and poses both losses are
 # far below the same depth with the motion reversed or removed, and below a constant depth
 # with the true motion — so a network stuck above these values is an optimisation problem,
