@@ -1,5 +1,5 @@
 # A CPU-sized monodepth2 recipe (issue 17): configs/monodepth2_driving.yaml at 64x160,
-# batch 4, Adam 1e-3 constant (the overfit tests' rate), one torch thread.
+# batch 4, monodepth2's Adam 1e-4, constant rate, one torch thread.
 base: monodepth2_driving.yaml
 name: monodepth2_small
 data:
@@ -7,7 +7,7 @@ data:
   width: 160
   num_workers: 0
 optim:
-  lr: 1.0e-3
+  lr: 1.0e-4
   schedule: constant
 train:
   epochs: 40
