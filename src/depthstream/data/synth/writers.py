@@ -34,7 +34,12 @@ import torch
 from PIL import Image
 
 from depthstream.data.formats.base import SplitEntry
-from depthstream.data.formats.kitti_raw import DEVKIT_PIXEL_OFFSET, read_kitti_calib
+from depthstream.data.formats.kitti_raw import (
+    DEVKIT_PIXEL_OFFSET,
+    kitti_T_cam_imu,
+    read_kitti_calib,
+    rigid_from_calib,
+)
 from depthstream.data.formats.scared import CALIBRATION_FILE
 from depthstream.data.synth.oxts import (
     KITTI_FRAME_RATE,
@@ -139,23 +144,9 @@ def _check_same_calibration(path: Path, entries: dict) -> None:
             )
 
 
-def _rigid(entries: dict) -> np.ndarray:
-    """``(4, 4)`` from a calibration dict's ``R`` (9 values) and ``T`` (3 values)."""
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(entries["R"], dtype=np.float64).reshape(3, 3)
-    T[:3, 3] = np.asarray(entries["T"], dtype=np.float64).reshape(3)
-    return T
-
-
-def kitti_T_cam_imu(cam_to_cam: dict, velo_to_cam: dict, imu_to_velo: dict, cam: int = 2) -> np.ndarray:
-    """``T_camN_imu`` of a KITTI calibration, chained as the devkit and pykitti chain it:
-    ``T_N · R_rect_00 · T_cam0_velo · T_velo_imu`` with ``T_N`` the x shift ``P_rect_0N[0, 3] / fx``."""
-    P = np.asarray(cam_to_cam[f"P_rect_0{cam}"], dtype=np.float64).reshape(3, 4)
-    shift = np.eye(4)
-    shift[0, 3] = P[0, 3] / P[0, 0]
-    rect = np.eye(4)
-    rect[:3, :3] = np.asarray(cam_to_cam["R_rect_00"], dtype=np.float64).reshape(3, 3)
-    return shift @ rect @ _rigid(velo_to_cam) @ _rigid(imu_to_velo)
+def _numeric(entries: dict, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The written calibration values of ``keys`` as the flat arrays the KITTI reader parses."""
+    return {k: np.asarray(entries[k], dtype=np.float64).ravel() for k in keys}
 
 
 def _write_gray_png(path: Path, rgb: np.ndarray) -> None:
@@ -281,7 +272,11 @@ def write_kitti_raw(
     poses = np.asarray(seq.poses, dtype=np.float64)
     (drive_dir / "poses.txt").write_text("".join(_fmt(p[:3, :4]) + "\n" for p in poses))
     stamps = kitti_timestamps(drive_start_time(date, drive), num_frames, frame_rate)
-    T_cam2_imu = kitti_T_cam_imu(cam_to_cam, velo_to_cam, imu_to_velo)
+    T_cam2_imu = kitti_T_cam_imu(  # the reader's chain, so that writing and reading agree
+        _numeric(cam_to_cam, ("P_rect_02", "R_rect_00")),
+        rigid_from_calib(_numeric(velo_to_cam, ("R", "T")), "calib_velo_to_cam.txt"),
+        rigid_from_calib(_numeric(imu_to_velo, ("R", "T")), "calib_imu_to_velo.txt"),
+    )
     write_oxts(drive_dir, T_ENU_WORLD @ poses @ T_cam2_imu, stamps, frame_rate)
     sensors = [f"image_{c}" for c in ("00", "01", "02", "03") if (drive_dir / f"image_{c}").is_dir()]
     if velodyne_scans is not None:
