@@ -121,8 +121,7 @@ def _evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="where to write metrics.json / metrics.md (default: beside the checkpoint)")
     p.add_argument("--device", default="auto")
     p.add_argument("--report", action="store_true", help="also write <out>/report.html (tables, plots, worst frames)")
-    p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
-                   help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
+    _backend_argument(p)
 
 
 def _predict_arguments(p: argparse.ArgumentParser) -> None:
@@ -139,8 +138,7 @@ def _predict_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rerun-spawn", action="store_true", help="stream into a Rerun viewer started for it (instead of a file)")
     p.add_argument("--intrinsics", default=None,
                    help="fx,fy,cx,cy at the input resolution for --rerun's point cloud (default: monodepth2's KITTI 0.58 W, 1.92 H)")
-    p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
-                   help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
+    _backend_argument(p)
 
 
 def _reconstruct_arguments(p: argparse.ArgumentParser) -> None:
@@ -160,6 +158,11 @@ def _reconstruct_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-depth", type=float, default=None, help="ignore depth beyond this")
     p.add_argument("--device", default="auto")
     p.add_argument("--report", action="store_true", help="also write <out>/report.html (3D view, camera path)")
+    _backend_argument(p)
+
+
+def _backend_argument(p: argparse.ArgumentParser) -> None:
+    """``--backend``: what runs the network (the commands that run one share it)."""
     p.add_argument("--backend", default="auto", choices=["auto", "torch", "onnxruntime", "openvino"],
                    help="what runs the network (default auto: OpenVINO on CPUs, bf16 where native; torch on CUDA)")
 
@@ -200,6 +203,21 @@ def _quickstart_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("overrides", nargs="*", help="key=value overrides of configs/quickstart.yaml")
 
 
+#: ``(sub-command, one-line help, the function that adds its arguments)``, in ``--help`` order
+SUBCOMMANDS = (
+    ("synth", "Render synthetic scenes into the real KITTI / SCARED on-disk layouts.", _synth_arguments),
+    ("train", "Train a model from a YAML config with key=value overrides.", _train_arguments),
+    ("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.", _evaluate_arguments),
+    ("predict", "Predict depth for an image, a folder of images or a video.", _predict_arguments),
+    ("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.", _reconstruct_arguments),
+    ("export", "Export a checkpoint to ONNX (state as explicit inputs/outputs for recurrent models).", _export_arguments),
+    ("report", "Write one self-contained HTML report of a training run, evaluation or reconstruction folder.", _report_arguments),
+    ("plot", "Draw learning curves (train / validation loss, validation metric per epoch) of runs as a PNG.", _plot_arguments),
+    ("benchmark", "Time the depth network's inference paths on this machine.", _benchmark_arguments),
+    ("quickstart", "The main job on built-in data: render, train, evaluate, write a depth video.", _quickstart_arguments),
+)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="depthstream",
@@ -216,35 +234,8 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--quiet", action="store_true", help="no progress bars (results still go to stdout)")
         return p
 
-    p = add("synth", "Render synthetic scenes into the real KITTI / SCARED on-disk layouts.")
-    _synth_arguments(p)
-
-    p = add("train", "Train a model from a YAML config with key=value overrides.")
-    _train_arguments(p)
-
-    p = add("evaluate", "Evaluate a checkpoint with the Eigen depth metrics.")
-    _evaluate_arguments(p)
-
-    p = add("predict", "Predict depth for an image, a folder of images or a video.")
-    _predict_arguments(p)
-
-    p = add("reconstruct", "Fuse depth and poses of a video or dataset sequence into a TSDF mesh, point cloud and trajectory.")
-    _reconstruct_arguments(p)
-
-    p = add("export", "Export a checkpoint to ONNX (state as explicit inputs/outputs for recurrent models).")
-    _export_arguments(p)
-
-    p = add("report", "Write one self-contained HTML report of a training run, evaluation or reconstruction folder.")
-    _report_arguments(p)
-
-    p = add("plot", "Draw learning curves (train / validation loss, validation metric per epoch) of runs as a PNG.")
-    _plot_arguments(p)
-
-    p = add("benchmark", "Time the depth network's inference paths on this machine.")
-    _benchmark_arguments(p)
-
-    p = add("quickstart", "The main job on built-in data: render, train, evaluate, write a depth video.")
-    _quickstart_arguments(p)
+    for name, help_text, arguments in SUBCOMMANDS:
+        arguments(add(name, help_text))
     return parser
 
 
