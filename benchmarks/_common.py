@@ -8,6 +8,7 @@ Imported by the sibling scripts (``sys.path`` holds ``benchmarks/`` when one run
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -78,6 +79,20 @@ def write_tables(out: Path, name: str, text: str, payload: Any) -> None:
     (out / f"{name}.md").write_text(text + "\n")
     (out / f"{name}.json").write_text(json.dumps(payload, indent=2, default=str))
     print(f"\nwritten to {out / (name + '.md')} and {out / (name + '.json')}")
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def code_version(root: Path = REPO) -> str:
+    """SHA-256 (first 16 hex digits) of every library source and shipped config under ``root``
+    (``src/depthstream/**/*.py``, ``configs/**/*.yaml``): the key that keeps a cached row from
+    being reused after the code that produced it changed."""
+    digest = hashlib.sha256()
+    files = sorted([*root.glob("src/depthstream/**/*.py"), *root.glob("configs/**/*.yaml")])
+    for path in files:
+        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
 
 
 def cached_record(path: Path, fresh: bool, settings: dict, **also: Any) -> dict | None:

@@ -283,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         f"train.device={device}", "train.progress=false", *args.set,
     ]
     full_key = experiment_key(load_config(CONFIGS / f"{FULL}.yaml", common + ["train.out_dir=x"]))
-    settings = {"common": common, "spec": spec}
+    settings = {"common": common, "spec": spec, "code": bench.code_version()}  # rows of other code retrain
     results_dir = out / "results"
     results_dir.mkdir(parents=True, exist_ok=True)
     records = evaluate_baselines(layout, splits)

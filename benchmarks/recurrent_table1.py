@@ -24,7 +24,8 @@ Table 1 as markdown with the machine, the budget and the data size.
 Checkpoint sizes add up (model + Adam state, 60-230 MB each): ``last.pt`` files and
 consumed stage-1 checkpoints are deleted unless ``--keep-checkpoints``. Finished rows are
 cached in ``<out>/results/<row>.json`` and reused by a later run with the same settings
-and the same network (a row whose config changed its bottleneck is retrained)
+and the same network and code (a row whose config changed its bottleneck, or which other
+library code or configs trained — ``code_version``: a hash of ``src/`` and ``configs/`` — is retrained)
 (``--fresh`` retrains).
 
 Usage::
@@ -235,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         common.append(f"optim.lr={args.lr}")
     settings = {k: getattr(args, k) for k in ("height", "width", "sequences", "frames", "seed", "epochs",
                                               "stage2_epochs", "clip_length", "clip_batch", "frame_batch", "lr")}
+    settings["code"] = bench.code_version()  # a row trained by other code is retrained
     results_dir = out / "results"
     results_dir.mkdir(parents=True, exist_ok=True)
     baseline_ckpt = out / "runs" / "baseline" / "best.pt"
