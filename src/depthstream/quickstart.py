@@ -31,6 +31,7 @@ def run_quickstart(out: str | Path = "quickstart_out", overrides: list[str] | tu
     from depthstream.config import EvalConfig, load_config
     from depthstream.data.formats import open_layout
     from depthstream.data.synth import synthesize
+    from depthstream.evaluation.baselines import beats, constant_depth_fn, training_median_depth
     from depthstream.evaluation.runner import evaluate_offline, write_report
     from depthstream.inference.predictor import DepthPredictor
     from depthstream.training.run import train_experiment
@@ -63,6 +64,8 @@ def run_quickstart(out: str | Path = "quickstart_out", overrides: list[str] | tu
     eval_cfg = EvalConfig(max_depth=cfg.eval.max_depth, min_depth=cfg.eval.min_depth, crop=cfg.eval.crop)
     entries = layout.split("test")
     report = write_report(evaluate_offline(predictor.predict, layout, entries, eval_cfg, progress=True), out / "eval")
+    constant = training_median_depth(layout, layout.split("train"), eval_cfg.min_depth, eval_cfg.max_depth)
+    baseline = evaluate_offline(constant_depth_fn(constant), layout, entries, eval_cfg).accumulator.mean()
 
     print("[4/4] writing a depth video of the test sequence", file=sys.stderr)
     sequence = entries[0].sequence
@@ -79,6 +82,9 @@ def run_quickstart(out: str | Path = "quickstart_out", overrides: list[str] | tu
 
     print()
     print(report.markdown())
+    verdict = "beats" if beats(report.accumulator.mean()["abs_rel"], baseline["abs_rel"]) else "does NOT beat"
+    print(f"trivial baseline, a constant {constant:.2f} m (the training frames' median GT): abs_rel "
+          f"{baseline['abs_rel']:.3f}, rmse {baseline['rmse']:.3f}, a1 {baseline['a1']:.3f}; the model {verdict} it")
     print()
     print(f"finished in {time.time() - t0:.0f} s")
     print(f"  data:        {data_root}")
@@ -87,4 +93,5 @@ def run_quickstart(out: str | Path = "quickstart_out", overrides: list[str] | tu
     print(f"  depth video: {video}")
     print(f"  preview:     {preview}")
     print(f"  the same model under monodepth2's eigen protocol (LiDAR GT, disparity resize): depthstream evaluate {best} --data {data_root}")
-    return {"run_dir": run_dir, "video": video, "metrics": report.accumulator.mean(), "preview": preview}
+    return {"run_dir": run_dir, "video": video, "metrics": report.accumulator.mean(), "preview": preview,
+            "baseline_metrics": baseline}
