@@ -25,19 +25,12 @@ from depthstream.data.formats.kitti_raw import (
 from depthstream.data.synth.writers import write_kitti_raw
 from depthstream.evaluation.endoscopy import evaluate_pose
 from test_formats_kitti import CAM_TO_CAM, VELO_TO_CAM
+from test_pykitti import _rot
 from test_synth_writers import make_sequence
 
 DATE = "2011_09_26"
 DRIVE = f"{DATE}/{DATE}_drive_0001_sync"
 FRAMES = 6
-
-
-def _rot(axis: int, angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R = np.eye(3)
-    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
-    return R
 
 
 def _wobbly_poses(frames: int) -> np.ndarray:
