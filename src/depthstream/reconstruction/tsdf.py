@@ -410,7 +410,7 @@ class SparseTSDFVolume:
         block_size: int = 8,
         device: torch.device | str | None = None,
         alloc_stride: int = 1,
-        chunk: int = 4096,
+        chunk: int = 128,
     ) -> None:
         if not voxel_size > 0:
             raise ValueError(f"SparseTSDFVolume: voxel_size must be > 0, got {voxel_size}")
@@ -434,9 +434,7 @@ class SparseTSDFVolume:
         self.block_coords = torch.zeros((0, 3), dtype=torch.int64, device=dev)
         self._keys = torch.zeros(0, dtype=torch.int64, device=dev)  # sorted
         self._slots = torch.zeros(0, dtype=torch.int64, device=dev)  # block of each key
-        self.tsdf = torch.ones((0, n), dtype=torch.float32, device=dev)
-        self.weight = torch.zeros((0, n), dtype=torch.float32, device=dev)
-        self.color = torch.zeros((3, 0, n), dtype=torch.float32, device=dev)  # RGB planes
+        self._set_store(torch.zeros((0, 5, n), dtype=torch.float32, device=dev))
         r = torch.arange(self.block_size, device=dev)
         self._local = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(n, 3)
 
@@ -454,7 +452,7 @@ class SparseTSDFVolume:
     def nbytes(self) -> int:
         """Bytes held by the blocks (tsdf, weight, colour, with the spare capacity of the
         last doubling, and the block index)."""
-        tensors = (self.tsdf, self.weight, self.color, self.block_coords, self._keys, self._slots)
+        tensors = (self._store, self.block_coords, self._keys, self._slots)
         return sum(t.numel() * t.element_size() for t in tensors)
 
     def blocks_near(self, points: Tensor) -> Tensor:
@@ -518,15 +516,22 @@ class SparseTSDFVolume:
     def _grow(self, n_new: int) -> None:
         """Append ``n_new`` empty blocks to the storage (capacity doubles, amortised O(1))."""
         need = self.num_blocks + n_new
-        cap = self.tsdf.shape[0]
+        cap = self._store.shape[0]
         if need > cap:
             cap = max(need, 2 * cap, 64)
-            n, k = self.block_size**3, self.num_blocks
-            tsdf = torch.ones((cap, n), dtype=torch.float32, device=self.device)
-            weight = torch.zeros((cap, n), dtype=torch.float32, device=self.device)
-            color = torch.zeros((3, cap, n), dtype=torch.float32, device=self.device)
-            tsdf[:k], weight[:k], color[:, :k] = self.tsdf[:k], self.weight[:k], self.color[:, :k]
-            self.tsdf, self.weight, self.color = tsdf, weight, color
+            k = self.num_blocks
+            store = torch.zeros((cap, *self._store.shape[1:]), device=self.device)
+            store[:, 0] = 1.0
+            store[:k] = self._store[:k]
+            self._set_store(store)
+
+    def _set_store(self, store: Tensor) -> None:
+        """Hold the blocks' voxels in one ``(capacity, 5, block_size³)`` tensor (tsdf, weight,
+        R, G, B of each block, so a frame gathers and writes each block once) and expose
+        :attr:`tsdf`, :attr:`weight` and :attr:`color` as views of it."""
+        self._store = store
+        self.tsdf, self.weight = store[:, 0], store[:, 1]
+        self.color = store[:, 2:].permute(1, 0, 2)
 
     def lookup(self, ijk: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Values of the voxels ``ijk`` ``(N, 3)`` (integer lattice indices): ``(tsdf, weight,
@@ -570,55 +575,162 @@ class SparseTSDFVolume:
         frame = prepare_frame(
             depth, K, T_world_cam, color, self.device, "SparseTSDFVolume.integrate"
         )
-        q = self._lattice_points(frame)
-        if q.shape[1] == 0:
+        r, b = self.trunc / self.voxel_size, self.block_size
+        if 0.5 <= r <= b / 2:  # a point's box then spans one or two blocks per axis
+            qb = self._lattice_points(frame, self.voxel_size * b)
+            coords = self._blocks_near_bitmap(qb)
+        else:
+            coords = self._blocks_near_grid(self._lattice_points(frame, self.voxel_size))
+        if coords.shape[0] == 0:
             return
-        slots = self.allocate(self._blocks_near_grid(q))
-        self._fuse_blocks(slots, frame, weight)
+        self._fuse_blocks(self.allocate(coords), frame, weight)
 
-    def _lattice_points(self, frame: FrameInputs) -> Tensor:
+    def _lattice_points(self, frame: FrameInputs, unit: float) -> Tensor:
         """``(3, P)`` float32 back-projections of the frame's valid pixels (every
-        ``alloc_stride``-th) in lattice units, ``(p - origin) / voxel_size``: the points of
-        :func:`~depthstream.reconstruction.pointcloud.depth_to_points`, laid out by axis."""
-        T_grid = frame.T_world_cam.clone()  # T_lattice_world · T_world_cam
-        T_grid[:3] /= self.voxel_size
-        T_grid[:3, 3] -= self.origin / self.voxel_size
+        ``alloc_stride``-th) in lattice units of ``unit``, ``(p - origin') / unit``, where
+        ``origin'`` is the centre of voxel ``(0, 0, 0)``: the points of
+        :func:`~depthstream.reconstruction.pointcloud.depth_to_points`, laid out by axis,
+        computed as ``d · (R' K⁻¹ (u, v, 1)) + t'`` with the pixel grid cached."""
         h, w, s = frame.height, frame.width, self.alloc_stride
-        depth = frame.depth.view(1, 1, h, w)
-        pts = transform_points(T_grid.float()[None], backproject(depth, frame.K.float()[None]))
-        pts = pts.view(3, h, w)[:, ::s, ::s].reshape(3, -1)
-        valid = torch.nonzero(depth[0, 0, ::s, ::s].reshape(-1) > 0).squeeze(1)
-        return pts.index_select(1, valid)
+        d = frame.depth.view(h, w)[::s, ::s].reshape(-1)
+        xy = self._pixel_rays(frame.K, h, w)  # (2, P) K⁻¹ (u, v) of the strided pixels
+        valid = d > 0
+        if not bool(valid.all()):
+            idx = torch.nonzero(valid).squeeze(1)
+            d, xy = d.index_select(0, idx), xy.index_select(1, idx)
+        T = frame.T_world_cam / unit
+        t = T[:3, 3] - self.origin / unit
+        R = T[:3, :3].float()
+        rays = torch.addmm(R[:, 2:3], R[:, :2], xy)  # (3, P) R' K⁻¹ (u, v, 1)
+        return torch.addcmul(t.float()[:, None], rays, d[None])
+
+    def _pixel_rays(self, K: Tensor, h: int, w: int) -> Tensor:
+        """``(2, P)`` float32 ``K⁻¹ (u, v, 1)`` x, y of every ``alloc_stride``-th pixel
+        (z is 1), cached for the last intrinsics and image size."""
+        key = (h, w, tuple(K.reshape(-1).tolist()))
+        if getattr(self, "_rays_key", None) != key:
+            s = self.alloc_stride
+            v, u = torch.meshgrid(
+                torch.arange(0, h, s, device=self.device, dtype=torch.float64),
+                torch.arange(0, w, s, device=self.device, dtype=torch.float64),
+                indexing="ij",
+            )
+            pix = torch.stack([u.reshape(-1), v.reshape(-1), torch.ones_like(u).reshape(-1)])
+            self._rays = (torch.linalg.inv(K) @ pix)[:2].float().contiguous()
+            self._rays_key = key
+        return self._rays
+
+    def _blocks_near_bitmap(self, qb: Tensor) -> Tensor:
+        """:meth:`blocks_near` of points ``qb`` ``(3, P)`` in block units,
+        ``(p - origin) / (voxel_size · block_size)``, for ``½ <= r <= block_size / 2``
+        (``r = trunc / voxel_size``), when a point's box spans one or two blocks per axis.
+
+        Point ``p``'s first and last block along an axis are
+        ``floor(ceil(q - r) / b) = ceil(qb - (r + b - 1) / b)`` and
+        ``floor(floor(q + r) / b) = floor(qb + r / b)`` (``q = b · qb``). Each point marks its
+        first block and its span pattern (one bit per axis) in a bitmap over the frame's
+        box of blocks, the patterns are dilated axis by axis and the marked blocks are
+        read back in key order: a handful of passes over the points, no sort.
+        """
+        r, b = self.trunc / self.voxel_size, float(self.block_size)
+        if qb.shape[1] == 0:
+            return torch.zeros((0, 3), dtype=torch.int64, device=self.device)
+        lo = torch.sub(qb, (r + b - 1) / b).ceil_()
+        hi = torch.add(qb, r / b).floor_()
+        mn, mx = lo.amin(1), hi.amax(1)
+        if bool((mn < -_KEY_HALF).any()) or bool((mx >= _KEY_HALF).any()):
+            raise ValueError(
+                "SparseTSDFVolume: a point lies more than 2^20 blocks from the origin; "
+                "use a larger voxel_size or an origin nearer the scene."
+            )
+        dims = (mx - mn + 1).to(torch.int64).tolist()
+        n_box = dims[0] * dims[1] * dims[2]
+        # bitmap index: pattern (sx, sy, sz) · n_box + row-major offset of the first block
+        w_lo = torch.tensor([dims[1] * dims[2], dims[2], 1], dtype=torch.float64)
+        w_span = torch.tensor([4 * n_box, 2 * n_box, n_box], dtype=torch.float64)
+        big = float(torch.maximum(mn.abs(), mx.abs()).max()) + 1
+        exact = big * float(w_lo.sum() + w_span.sum()) < 2**24  # integers exact in float32
+        dt = torch.float32 if exact else torch.float64
+        w_lo, w_span = w_lo.to(self.device, dt), w_span.to(self.device, dt)
+        base = -float(w_lo @ mn.to(dt))
+        lo, hi = lo.to(dt), hi.to(dt)
+        idx = torch.mv(lo.T, w_lo - w_span).add_(torch.mv(hi.T, w_span), alpha=1).add_(base)
+        marks = torch.zeros(8 * n_box, dtype=torch.bool, device=self.device)
+        marks.index_fill_(0, idx.to(torch.int64), True)
+        g = marks.view(2, 2, 2, *dims)
+        for axis in range(3):  # dilate along x, then y, then z: (2,)^k + box → (2,)^(k-1) + box
+            spans = g[1]
+            g = g[0] | spans
+            sl = [slice(None)] * g.dim()
+            src = [slice(None)] * g.dim()
+            off = g.dim() - 3 + axis
+            sl[off], src[off] = slice(1, None), slice(None, -1)
+            g[tuple(sl)] |= spans[tuple(src)]
+        flat = torch.nonzero(g.reshape(-1)).squeeze(1)
+        k = torch.stack(
+            [flat // (dims[1] * dims[2]), (flat // dims[2]) % dims[1], flat % dims[2]], 1
+        )
+        return k + mn.to(torch.int64)[None]
 
     def _fuse_blocks(self, slots: Tensor, frame: FrameInputs, weight: float) -> None:
         """Update every voxel of the blocks ``slots`` ``(M,)`` with one frame, ``chunk``
-        blocks at a time: :func:`projective_tsdf` and :func:`running_average` over
-        ``(blocks, block_size³)`` voxels."""
-        A, c = frame.world_to_pixel()
-        # (3, n) pixel-space offsets of a block's voxels from its first voxel
-        local = (A * self.voxel_size).float() @ self._local.T.float()
-        with_color = frame.color is not None
+        blocks at a time: the rule of :func:`projective_tsdf` and :func:`running_average`
+        (equal to them, tested) fused into one pass of in-place ops over
+        ``(blocks, block_size³)`` voxels (:meth:`_fuse_chunk`)."""
+        h, w = frame.height, frame.width
+        inv_t = 1.0 / self.trunc
+        # the frame padded by one pixel of "no depth" (pixel index p + (1, 1)), so a voxel
+        # projecting outside the image reads -inf and no bounds mask is needed
+        lookup = torch.full((h + 2, w + 2), -math.inf, device=self.device)
+        lookup[1:-1, 1:-1] = frame.depth_lookup.view(h, w)
+        colors = None
+        if frame.color is not None:
+            colors = torch.zeros((3, h + 2, w + 2), device=self.device)
+            colors[:, 1:-1, 1:-1] = frame.color.view(3, h, w)
+            colors = colors.view(3, -1)
+        # (z·u'', z·v'', z) with u'' = u + 1.5: floor(u'') is the padded nearest pixel
+        Kp = frame.K.clone()
+        Kp[:2] += 1.5 * Kp[2:3]
+        A = Kp @ frame.T_cam_world[:3, :3]
+        c = Kp @ frame.T_cam_world[:3, 3]
+        local = (A * self.voxel_size).float() @ self._local.T.float()  # (3, n)
+        tables = (lookup.view(-1), colors, local, (w + 1.0, h + 1.0), inv_t)
         for start in range(0, slots.numel(), self.chunk):
             sl = slots[start : start + self.chunk]
             corner = self.origin + self.block_coords[sl].double() * (
                 self.block_size * self.voxel_size
             )
-            hom = torch.addmm(c[:, None], A, corner.T).float()[:, :, None] + local[:, None]
-            obs, ok, pixel = projective_tsdf(hom, frame, self.trunc)
-            t, w, col = running_average(
-                self.tsdf.index_select(0, sl),
-                self.weight.index_select(0, sl),
-                self.color.index_select(1, sl) if with_color else None,
-                obs,
-                ok,
-                pixel,
-                frame.color,
-                weight,
-            )
-            self.tsdf.index_copy_(0, sl, t)
-            self.weight.index_copy_(0, sl, w)
-            if col is not None:
-                self.color.index_copy_(1, sl, col)
+            hc = torch.addmm(c[None], corner, A.T).float().T.contiguous()  # (3, M)
+            self._fuse_chunk(sl, hc, tables, w + 2, weight)
+
+    def _fuse_chunk(self, sl: Tensor, hc: Tensor, tables, wp: int, weight: float) -> None:
+        """One chunk of :meth:`_fuse_blocks`: blocks ``sl`` ``(M,)`` whose first voxel is at
+        ``hc`` ``(3, M)`` = ``(z·u'', z·v'', z)``."""
+        lookup, colors, local, (u_max, v_max), inv_t = tables
+        m, n = sl.numel(), local.shape[1]
+        hom = hc[:, :, None] + local[:, None, :]  # (3, M, n)
+        z = hom[2]
+        behind = float((hc[2] + local[2].min()).min()) <= 0  # some voxel not in front
+        uv = hom[:2].div_(z)
+        uv[0].clamp_(0.0, u_max)  # u'', v'' clamped to the padding
+        uv[1].clamp_(0.0, v_max)
+        if behind:
+            uv[0].masked_fill_(z <= 0, 0.0)  # reads the padding
+        pix = uv.to(torch.int32)  # floor (all >= 0)
+        pix = torch.add(pix[0], pix[1], alpha=wp).view(-1)
+        sdf = lookup.index_select(0, pix).view(m, n).sub_(z).mul_(inv_t)  # (D - z) / trunc
+        w_obs = torch.ge(sdf, -1.0, out=torch.empty_like(sdf))  # 1 where observed
+        if weight != 1.0:
+            w_obs.mul_(weight)
+        obs = sdf.clamp_(-2.0, 1.0)
+        blocks = self._store.index_select(0, sl)  # (M, 5, n): tsdf, weight, RGB
+        w_new = blocks[:, 1].add_(w_obs)
+        gain = w_obs.div_(w_new.clamp(min=1e-30))  # w / W' where observed, else 0
+        blocks[:, 0].lerp_(obs, gain)  # tsdf + (obs - tsdf) · w / W'
+        if colors is not None:
+            c_obs = colors.index_select(1, pix).view(3, m, n).permute(1, 0, 2)
+            blocks[:, 2:].lerp_(c_obs, gain[:, None])
+        self._store[sl] = blocks  # (index_put_ beats index_copy_)
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fused surface, meshed block by block with a 1-voxel overlap.
