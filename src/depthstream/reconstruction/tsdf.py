@@ -103,7 +103,7 @@ def prepare_frame(
         raise ValueError(f"{what}: depth must be (H, W), got {tuple(depth.shape)}")
     h, w = depth.shape
     depth = depth.to(device, torch.float32).reshape(-1)
-    valid = torch.isfinite(depth) & (depth > 0)
+    valid = (depth > 0) & (depth < math.inf)  # finite and > 0 (NaN fails both)
     lookup = torch.where(valid, depth, -math.inf)
     K = torch.as_tensor(K, device=device).to(torch.float64).reshape(3, 3)
     T = torch.as_tensor(T_world_cam, device=device).to(torch.float64).reshape(1, 4, 4)
@@ -637,24 +637,26 @@ class SparseTSDFVolume:
             return torch.zeros((0, 3), dtype=torch.int64, device=self.device)
         lo = torch.sub(qb, (r + b - 1) / b).ceil_()
         hi = torch.add(qb, r / b).floor_()
-        mn, mx = lo.amin(1), hi.amax(1)
-        if bool((mn < -_KEY_HALF).any()) or bool((mx >= _KEY_HALF).any()):
+        bounds = torch.cat([lo.amin(1), hi.amax(1)]).tolist()  # one sync
+        mn, mx = bounds[:3], bounds[3:]
+        if min(mn) < -_KEY_HALF or max(mx) >= _KEY_HALF:
             raise ValueError(
                 "SparseTSDFVolume: a point lies more than 2^20 blocks from the origin; "
                 "use a larger voxel_size or an origin nearer the scene."
             )
-        dims = (mx - mn + 1).to(torch.int64).tolist()
+        dims = [int(x1 - x0) + 1 for x0, x1 in zip(mn, mx, strict=True)]
         n_box = dims[0] * dims[1] * dims[2]
-        # bitmap index: pattern (sx, sy, sz) · n_box + row-major offset of the first block
-        w_lo = torch.tensor([dims[1] * dims[2], dims[2], 1], dtype=torch.float64)
-        w_span = torch.tensor([4 * n_box, 2 * n_box, n_box], dtype=torch.float64)
-        big = float(torch.maximum(mn.abs(), mx.abs()).max()) + 1
-        exact = big * float(w_lo.sum() + w_span.sum()) < 2**24  # integers exact in float32
-        dt = torch.float32 if exact else torch.float64
-        w_lo, w_span = w_lo.to(self.device, dt), w_span.to(self.device, dt)
-        base = -float(w_lo @ mn.to(dt))
+        # bitmap index: pattern (sx, sy, sz) · n_box + row-major offset of the first block,
+        # = (w_lo - w_span)·lo + w_span·hi - w_lo·mn, integers exact in float32 below 2^24
+        w_lo = [dims[1] * dims[2], dims[2], 1]
+        w_span = [4 * n_box, 2 * n_box, n_box]
+        big = max(max(map(abs, mn)), max(map(abs, mx))) + 1
+        dt = torch.float32 if big * (sum(w_lo) + sum(w_span)) < 2**24 else torch.float64
+        w = torch.tensor([a - s for a, s in zip(w_lo, w_span, strict=True)] + w_span, dtype=dt)
+        w = w.to(self.device)
         lo, hi = lo.to(dt), hi.to(dt)
-        idx = torch.mv(lo.T, w_lo - w_span).add_(torch.mv(hi.T, w_span), alpha=1).add_(base)
+        idx = torch.mv(lo.T, w[:3]).add_(torch.mv(hi.T, w[3:]))
+        idx = idx.add_(-sum(a * m for a, m in zip(w_lo, mn, strict=True)))
         marks = torch.zeros(8 * n_box, dtype=torch.bool, device=self.device)
         marks.index_fill_(0, idx.to(torch.int64), True)
         g = marks.view(2, 2, 2, *dims)
@@ -670,7 +672,7 @@ class SparseTSDFVolume:
         k = torch.stack(
             [flat // (dims[1] * dims[2]), (flat // dims[2]) % dims[1], flat % dims[2]], 1
         )
-        return k + mn.to(torch.int64)[None]
+        return k + torch.tensor([int(x) for x in mn], device=self.device)
 
     def _fuse_blocks(self, slots: Tensor, frame: FrameInputs, weight: float) -> None:
         """Update every voxel of the blocks ``slots`` ``(M,)`` with one frame, ``chunk``
@@ -730,7 +732,9 @@ class SparseTSDFVolume:
         if colors is not None:
             c_obs = colors.index_select(1, pix).view(3, m, n).permute(1, 0, 2)
             blocks[:, 2:].lerp_(c_obs, gain[:, None])
-        self._store[sl] = blocks  # (index_put_ beats index_copy_)
+        # written as 16-byte elements: the scatter costs per element, not per byte
+        wide = torch.complex128 if blocks.shape[-1] % 4 == 0 else torch.float32
+        self._store.view(wide)[sl] = blocks.view(wide)
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fused surface, meshed block by block with a 1-voxel overlap.
