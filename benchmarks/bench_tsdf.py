@@ -13,7 +13,9 @@ its longest side, truncation 4 voxels) and fuses every frame, with colour, into
   volume reads ``depth_scale`` correctly; 0.20's does not).
 
 The methods run in interleaved rounds (each round runs every method once, in a rotated
-order); the table gives the median fusion and mesh-extraction times over the rounds, the
+order); the table gives the median fusion wall time and CPU time (``process_time``, the
+fairer figure on a loaded machine: every method runs one thread) and mesh-extraction time
+over the rounds, the
 symmetric vertex chamfer of each mesh to the dense mesh in voxels, and the voxels and
 memory each volume holds. It prints the machine and ``uptime`` before and after.
 
@@ -87,14 +89,14 @@ def run_depthstream(s: dict, sparse: bool, device: str, alloc_stride: int = 1) -
     depths = [d.to(dev) for d in s["depths"]]
     K, poses = s["K"].to(dev), s["poses"].to(dev)
     _sync(dev)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for d, T, c in zip(depths, poses, rgb, strict=True):
         vol.integrate(d, K, T, color=c)
     _sync(dev)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     verts, _, _ = vol.extract_mesh()
     t2 = time.perf_counter()
-    return dict(fuse=t1 - t0, mesh=t2 - t1, verts=verts, voxels=vol.num_voxels)
+    return dict(fuse=t1 - t0, cpu=c1 - c0, mesh=t2 - t1, verts=verts, voxels=vol.num_voxels)
 
 
 def _sync(device: torch.device) -> None:
@@ -136,13 +138,13 @@ def run_open3d_legacy(s: dict, o3d, uniform: bool) -> dict:
         vol = integ.ScalableTSDFVolume(s["voxel"], s["trunc"], color)
         voxels = None  # Open3D does not expose its unit count
     frames = _o3d_frames(s, o3d, shift)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for rgbd, extrinsic in frames:
         vol.integrate(rgbd, intr, extrinsic)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     verts = np.asarray(vol.extract_triangle_mesh().vertices) + shift
     t2 = time.perf_counter()
-    return dict(fuse=t1 - t0, mesh=t2 - t1, verts=verts, voxels=voxels)
+    return dict(fuse=t1 - t0, cpu=c1 - c0, mesh=t2 - t1, verts=verts, voxels=voxels)
 
 
 def run_open3d_vbg(s: dict, o3d) -> dict:
@@ -166,16 +168,18 @@ def run_open3d_vbg(s: dict, o3d) -> dict:
             _o3d_frames(s, o3d, shift), s["depth"], s["rgb"], strict=True
         )
     ]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for depth, color, extrinsic in frames:
         blocks = vbg.compute_unique_block_coordinates(depth, K, extrinsic, 1.0, 1e9, mult)
         vbg.integrate(blocks, depth, color, K, extrinsic, 1.0, 1e9, mult)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     # every observed voxel (its default, 3, drops voxels seen fewer than three times)
     mesh = vbg.extract_triangle_mesh(weight_threshold=1.0)
     verts = mesh.vertex.positions.numpy() + shift
     t2 = time.perf_counter()
-    return dict(fuse=t1 - t0, mesh=t2 - t1, verts=verts, voxels=vbg.hashmap().size() * 8**3)
+    return dict(
+        fuse=t1 - t0, cpu=c1 - c0, mesh=t2 - t1, verts=verts, voxels=vbg.hashmap().size() * 8**3
+    )
 
 
 def main() -> None:
@@ -239,14 +243,18 @@ def _table(results: dict[str, list[dict]], s: dict, n_box: int) -> None:
 
     ref_name = "depthstream dense" if "depthstream dense" in results else "depthstream sparse"
     ref = results[ref_name][-1]["verts"]
-    base = statistics.median(r["fuse"] for r in results.get("Open3D Scalable", results[ref_name]))
+    peer = results.get("Open3D Scalable", results[ref_name])
+    base = statistics.median(r["fuse"] for r in peer)
+    base_cpu = statistics.median(r["cpu"] for r in peer)
     print(
-        f"| method | fusion s (median) | ms/frame | × Open3D Scalable | mesh s | vertices "
-        f"| chamfer to {ref_name.split()[-1]} (voxels) | voxels held | memory MB |"
+        f"| method | fusion s (median) | ms/frame | × Open3D Scalable | CPU s | × Open3D (CPU) "
+        f"| mesh s | vertices | chamfer to {ref_name.split()[-1]} (voxels) | voxels held "
+        f"| memory MB |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name, runs in results.items():
         fuse = statistics.median(r["fuse"] for r in runs)
+        cpu = statistics.median(r["cpu"] for r in runs)
         mesh = statistics.median(r["mesh"] for r in runs)
         verts = runs[-1]["verts"]
         chamfer = vertex_chamfer(verts, ref)[0] / s["voxel"]
@@ -255,7 +263,7 @@ def _table(results: dict[str, list[dict]], s: dict, n_box: int) -> None:
         mem = "n/a" if vox is None else f"{vox * BYTES_PER_VOXEL / 2**20:.0f}"
         print(
             f"| {name} | {fuse:.3f} | {1e3 * fuse / len(s['depths']):.1f} | {fuse / base:.2f} "
-            f"| {mesh:.3f} | {len(verts)} | {chamfer:.4f} | {held} | {mem} |"
+            f"| {cpu:.3f} | {cpu / base_cpu:.2f} | {mesh:.3f} | {len(verts)} | {chamfer:.4f} | {held} | {mem} |"
         )
 
 

@@ -435,6 +435,7 @@ class SparseTSDFVolume:
         self._keys = torch.zeros(0, dtype=torch.int64, device=dev)  # sorted
         self._slots = torch.zeros(0, dtype=torch.int64, device=dev)  # block of each key
         self._set_store(torch.zeros((0, 5, n), dtype=torch.float32, device=dev))
+        self._rays_key: tuple | None = None  # the pixel rays' intrinsics and image size
         r = torch.arange(self.block_size, device=dev)
         self._local = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(n, 3)
 
@@ -593,22 +594,19 @@ class SparseTSDFVolume:
         computed as ``d · (R' K⁻¹ (u, v, 1)) + t'`` with the pixel grid cached."""
         h, w, s = frame.height, frame.width, self.alloc_stride
         d = frame.depth.view(h, w)[::s, ::s].reshape(-1)
-        xy = self._pixel_rays(frame.K, h, w)  # (2, P) K⁻¹ (u, v) of the strided pixels
-        valid = d > 0
-        if not bool(valid.all()):
-            idx = torch.nonzero(valid).squeeze(1)
-            d, xy = d.index_select(0, idx), xy.index_select(1, idx)
+        rays = self._pixel_rays(frame.K, h, w)  # (3, P) K⁻¹ (u, v, 1) of the strided pixels
+        if not float(d.min()) > 0:  # (d is 0 where invalid)
+            idx = torch.nonzero(d > 0).squeeze(1)
+            d, rays = d.index_select(0, idx), rays.index_select(1, idx)
         T = frame.T_world_cam / unit
         t = T[:3, 3] - self.origin / unit
-        R = T[:3, :3].float()
-        rays = torch.addmm(R[:, 2:3], R[:, :2], xy)  # (3, P) R' K⁻¹ (u, v, 1)
-        return torch.addcmul(t.float()[:, None], rays, d[None])
+        return torch.addcmul(t.float()[:, None], T[:3, :3].float() @ rays, d[None])
 
     def _pixel_rays(self, K: Tensor, h: int, w: int) -> Tensor:
-        """``(2, P)`` float32 ``K⁻¹ (u, v, 1)`` x, y of every ``alloc_stride``-th pixel
-        (z is 1), cached for the last intrinsics and image size."""
+        """``(3, P)`` float32 ``K⁻¹ (u, v, 1)`` of every ``alloc_stride``-th pixel, cached
+        for the last intrinsics and image size."""
         key = (h, w, tuple(K.reshape(-1).tolist()))
-        if getattr(self, "_rays_key", None) != key:
+        if self._rays_key != key:
             s = self.alloc_stride
             v, u = torch.meshgrid(
                 torch.arange(0, h, s, device=self.device, dtype=torch.float64),
@@ -616,7 +614,7 @@ class SparseTSDFVolume:
                 indexing="ij",
             )
             pix = torch.stack([u.reshape(-1), v.reshape(-1), torch.ones_like(u).reshape(-1)])
-            self._rays = (torch.linalg.inv(K) @ pix)[:2].float().contiguous()
+            self._rays = (torch.linalg.inv(K) @ pix).float()
             self._rays_key = key
         return self._rays
 
