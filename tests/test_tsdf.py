@@ -337,6 +337,46 @@ def test_sparse_allocates_exactly_the_truncation_band(sphere_views):
     assert torch.equal(got, expected)
 
 
+@pytest.mark.parametrize("r_voxels", [0.5, 1.3, 2.0, 4.0])
+def test_sparse_block_bitmap_equals_the_general_block_search(r_voxels):
+    """The bitmap search of a frame's blocks (one or two blocks per axis per point) gives
+    exactly the blocks of the general search (every block of each point's box, sorted
+    unique keys), on points placed anywhere, on block faces too."""
+    gen = torch.Generator().manual_seed(0)
+    vol = SparseTSDFVolume(VOXEL, trunc=r_voxels * VOXEL)
+    q = torch.rand(3, 2000, generator=gen, dtype=torch.float64) * 60 - 30  # lattice units
+    q[:, :200] = torch.round(q[:, :200])  # on voxel centres: boxes end on exact integers
+    q = q.float()
+    expected = vol._blocks_near_grid(q)
+    got = vol._blocks_near_bitmap(q / vol.block_size)
+    assert torch.equal(got, expected)
+
+
+def test_sparse_fusion_of_voxels_behind_the_camera():
+    """A wall three voxels in front of the camera: the frame's blocks reach behind the
+    camera, and those voxels stay unobserved, while every voxel both volumes hold agrees
+    with the dense box."""
+    depth = torch.full((H, W), 3 * VOXEL, dtype=torch.float64)
+    T = torch.eye(4, dtype=torch.float64)
+    lo = torch.tensor([-20 * VOXEL, -20 * VOXEL, -16 * VOXEL])
+    dense = TSDFVolume.from_bounds(lo, -lo, VOXEL)
+    dense.integrate(depth, K, T)
+    sparse = SparseTSDFVolume(VOXEL, origin=dense.origin)
+    sparse.integrate(depth, K, T)
+    ijk = sparse.block_coords.repeat_interleave(sparse.block_size**3, 0) * sparse.block_size
+    ijk = ijk + sparse._local.repeat(sparse.num_blocks, 1)
+    z = dense.origin[2] + ijk[:, 2] * VOXEL
+    assert bool((z <= 0).any())  # the blocks do reach behind the camera
+    tsdf, weight, _ = sparse.lookup(ijk)
+    assert not bool((weight[z <= 0] > 0).any())
+    inside = ((ijk >= 0) & (ijk < torch.tensor(dense.dims))).all(1)
+    flat = (ijk[:, 0] * dense.dims[1] + ijk[:, 1]) * dense.dims[2] + ijk[:, 2]
+    flat = flat[inside]
+    assert torch.equal(weight[inside], dense.weight.reshape(-1)[flat])
+    assert torch.allclose(tsdf[inside], dense.tsdf.reshape(-1)[flat], atol=1e-5)
+    assert int((weight > 0).sum()) > 100  # (the image sees few voxels this near)
+
+
 def test_sparse_memory_follows_the_surface_not_the_box(sphere_views):
     """Two spheres 20 or 40 blocks apart: the box doubles, the blocks stay the same ones."""
     depths, poses = sphere_views

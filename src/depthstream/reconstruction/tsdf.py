@@ -17,12 +17,13 @@ cubes whose eight corners were all observed are meshed: a voxel behind the surfa
 (``sdf < -trunc``) is never observed, and letting marching cubes see it (e.g. as +1) would
 create a phantom surface one truncation distance behind the real one.
 
-Two volumes share that rule (:func:`projective_tsdf`, :func:`running_average`) on the same
-voxel lattice: :class:`TSDFVolume` holds every voxel of a box and visits all of them per
-frame; :class:`SparseTSDFVolume` holds voxel blocks allocated only near the observed
-surfaces (voxel hashing with a sorted block index), visits only the blocks near each
-frame's points, and meshes block by block, so its memory and time grow with the surface,
-not with the box. Both are vectorised in PyTorch and run on whatever device the volume
+Two volumes share that rule on the same voxel lattice: :class:`TSDFVolume` holds every
+voxel of a box and visits all of them per frame (:func:`projective_tsdf`,
+:func:`running_average`); :class:`SparseTSDFVolume` holds voxel blocks allocated only near
+the observed surfaces (voxel hashing with a sorted block index), visits only the blocks near
+each frame's points with the same rule fused into fewer passes (tested equal to the dense
+box voxel by voxel), and meshes block by block, so its memory and time grow with the
+surface, not with the box. Both are vectorised in PyTorch and run on whatever device the volume
 lives on (CUDA included), in chunks to bound memory. No library does this projective
 fusion in torch (Open3D is not a dependency), hence the hand-written update.
 """
@@ -374,8 +375,10 @@ class SparseTSDFVolume:
        every block holding a voxel within ``trunc`` of one of those points (per axis, so
        the ``± trunc`` box around each point), found in a sorted key index;
     2. fuses the frame into all voxels of exactly those blocks with the rule of
-       :class:`TSDFVolume` (:func:`projective_tsdf`, :func:`running_average`), one
-       vectorised pass over ``(blocks, block_size³)`` voxels.
+       :class:`TSDFVolume` (:func:`projective_tsdf`, :func:`running_average`), fused into
+       one gather, a few in-place passes and one write per block over
+       ``(blocks, block_size³)`` voxels, against the frame padded with a pixel of
+       "no depth" (so no bounds masks).
 
     Memory is ``20 bytes`` per allocated voxel (tsdf, weight, RGB as float32) and grows
     with the observed surface, not with the scene's bounding box. Unlike the dense box, a
@@ -397,6 +400,7 @@ class SparseTSDFVolume:
         tsdf, weight: ``(capacity, block_size³)`` float32, row ``slot`` = that block's
             voxels in row-major ``(i, j, k)`` order (rows past ``N`` are spare capacity).
         color: ``(3, capacity, block_size³)`` float32 RGB planes in ``[0, 255]``.
+        (All three are views of one ``(capacity, 5, block_size³)`` tensor.)
 
     The allocation decides on the frame's back-projected points in float32 lattice units
     (a point within ~1e-5 voxel of a box face may fall on either side).
