@@ -337,13 +337,14 @@ def test_sparse_allocates_exactly_the_truncation_band(sphere_views):
     assert torch.equal(got, expected)
 
 
+@pytest.mark.parametrize("kernel", ["auto", "torch"])
 @pytest.mark.parametrize("r_voxels", [0.5, 1.3, 2.0, 4.0])
-def test_sparse_block_bitmap_equals_the_general_block_search(r_voxels):
+def test_sparse_block_bitmap_equals_the_general_block_search(r_voxels, kernel):
     """The bitmap search of a frame's blocks (one or two blocks per axis per point) gives
     exactly the blocks of the general search (every block of each point's box, sorted
     unique keys), on points placed anywhere, on block faces too."""
     gen = torch.Generator().manual_seed(0)
-    vol = SparseTSDFVolume(VOXEL, trunc=r_voxels * VOXEL)
+    vol = SparseTSDFVolume(VOXEL, trunc=r_voxels * VOXEL, kernel=kernel)
     q = torch.rand(3, 2000, generator=gen, dtype=torch.float64) * 60 - 30  # lattice units
     q[:, :200] = torch.round(q[:, :200])  # on voxel centres: boxes end on exact integers
     q = q.float()
@@ -352,7 +353,8 @@ def test_sparse_block_bitmap_equals_the_general_block_search(r_voxels):
     assert torch.equal(got, expected)
 
 
-def test_sparse_fusion_of_voxels_behind_the_camera():
+@pytest.mark.parametrize("kernel", ["auto", "torch"])
+def test_sparse_fusion_of_voxels_behind_the_camera(kernel):
     """A wall three voxels in front of the camera: the frame's blocks reach behind the
     camera, and those voxels stay unobserved, while every voxel both volumes hold agrees
     with the dense box."""
@@ -361,7 +363,7 @@ def test_sparse_fusion_of_voxels_behind_the_camera():
     lo = torch.tensor([-20 * VOXEL, -20 * VOXEL, -16 * VOXEL])
     dense = TSDFVolume.from_bounds(lo, -lo, VOXEL)
     dense.integrate(depth, K, T)
-    sparse = SparseTSDFVolume(VOXEL, origin=dense.origin)
+    sparse = SparseTSDFVolume(VOXEL, origin=dense.origin, kernel=kernel)
     sparse.integrate(depth, K, T)
     ijk = sparse.block_coords.repeat_interleave(sparse.block_size**3, 0) * sparse.block_size
     ijk = ijk + sparse._local.repeat(sparse.num_blocks, 1)
@@ -375,6 +377,26 @@ def test_sparse_fusion_of_voxels_behind_the_camera():
     assert torch.equal(weight[inside], dense.weight.reshape(-1)[flat])
     assert torch.allclose(tsdf[inside], dense.tsdf.reshape(-1)[flat], atol=1e-5)
     assert int((weight > 0).sum()) > 100  # (the image sees few voxels this near)
+
+
+def test_sparse_compiled_kernel_equals_the_tensor_path(sphere_views):
+    """The compiled CPU loop (tsdf_kernels, where Numba is installed) and the tensor path
+    fuse the same frames into the same blocks with the same weights, tsdf and colours (the
+    same float32 operations; torch's vectorised lerp may round differently by an ulp)."""
+    pytest.importorskip("numba", reason="the compiled kernel needs Numba")
+    depths, poses = sphere_views
+    colors = [torch.full((H, W, 3), 30 * i, dtype=torch.uint8) for i in range(len(depths))]
+    vols = [SparseTSDFVolume(VOXEL, kernel=k) for k in ("auto", "torch")]
+    assert vols[0]._kernel is not None and vols[1]._kernel is None
+    for vol in vols:
+        for d, T, c in zip(depths, poses, colors, strict=True):
+            vol.integrate(d, K, T, color=c, weight=0.7)
+    fast, ref = vols
+    assert torch.equal(fast.block_coords, ref.block_coords)
+    assert torch.equal(fast.weight, ref.weight)
+    assert int((ref.weight > 0).sum()) > 10_000
+    assert torch.allclose(fast.tsdf, ref.tsdf, atol=1e-6, rtol=0)
+    assert torch.allclose(fast.color, ref.color, atol=1e-4, rtol=0)
 
 
 def test_sparse_memory_follows_the_surface_not_the_box(sphere_views):

@@ -46,6 +46,7 @@ from depthstream.reconstruction.mesh import (
     weld_vertices,
 )
 from depthstream.reconstruction.pointcloud import colors_to_uint8, depth_to_points
+from depthstream.reconstruction import tsdf_kernels
 
 
 @dataclass
@@ -340,6 +341,17 @@ class TSDFVolume:
         return world.astype(np.float32), faces.astype(np.int64), colors
 
 
+def _box_dims(mn: list, mx: list) -> list[int]:
+    """Size of the box of blocks ``[mn, mx]`` (inclusive, per axis), checking that it fits
+    the block keys."""
+    if min(mn) < -_KEY_HALF or max(mx) >= _KEY_HALF:
+        raise ValueError(
+            "SparseTSDFVolume: a point lies more than 2^20 blocks from the origin; "
+            "use a larger voxel_size or an origin nearer the scene."
+        )
+    return [int(x1 - x0) + 1 for x0, x1 in zip(mn, mx, strict=True)]
+
+
 #: Block coordinates are packed into one int64 key with this many bits per axis (signed).
 _KEY_BITS = 21
 _KEY_HALF = 1 << (_KEY_BITS - 1)
@@ -393,7 +405,10 @@ class SparseTSDFVolume:
         block_size: voxels along a block's edge.
         device: where the blocks (and the fusion) live.
         alloc_stride: pixel subsampling of the allocation's back-projection.
-        chunk: blocks fused at once (bounds the working memory).
+        chunk: blocks fused at once by the tensor path (bounds the working memory).
+        kernel: ``"auto"``: on CPU, fuse with the compiled loop of
+            :mod:`~depthstream.reconstruction.tsdf_kernels` where Numba is installed (the
+            same float32 operations, tested equal); ``"torch"``: always the tensor path.
 
     Attributes:
         block_coords: ``(N, 3)`` int64 coordinates of the allocated blocks, by slot.
@@ -415,6 +430,7 @@ class SparseTSDFVolume:
         device: torch.device | str | None = None,
         alloc_stride: int = 1,
         chunk: int = 128,
+        kernel: str = "auto",
     ) -> None:
         if not voxel_size > 0:
             raise ValueError(f"SparseTSDFVolume: voxel_size must be > 0, got {voxel_size}")
@@ -424,6 +440,8 @@ class SparseTSDFVolume:
             )
         if int(alloc_stride) != alloc_stride or alloc_stride < 1:
             raise ValueError(f"SparseTSDFVolume: alloc_stride must be >= 1, got {alloc_stride}")
+        if kernel not in ("auto", "torch"):
+            raise ValueError(f"SparseTSDFVolume: kernel must be auto or torch, got {kernel!r}")
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.voxel_size = float(voxel_size)
         self.trunc = float(trunc) if trunc is not None else 4.0 * self.voxel_size
@@ -433,6 +451,9 @@ class SparseTSDFVolume:
         self.block_size = int(block_size)
         self.alloc_stride = int(alloc_stride)
         self.chunk = int(chunk)
+        # the compiled CPU loop (tsdf_kernels) where Numba is installed, else the tensor path
+        cpu = self.device.type == "cpu"
+        self._kernel = tsdf_kernels.fuse_blocks if kernel == "auto" and cpu else None
         n = self.block_size**3
         dev = self.device
         self.block_coords = torch.zeros((0, 3), dtype=torch.int64, device=dev)
@@ -637,30 +658,7 @@ class SparseTSDFVolume:
         r, b = self.trunc / self.voxel_size, float(self.block_size)
         if qb.shape[1] == 0:
             return torch.zeros((0, 3), dtype=torch.int64, device=self.device)
-        lo = torch.sub(qb, (r + b - 1) / b).ceil_()
-        hi = torch.add(qb, r / b).floor_()
-        bounds = torch.cat([lo.amin(1), hi.amax(1)]).tolist()  # one sync
-        mn, mx = bounds[:3], bounds[3:]
-        if min(mn) < -_KEY_HALF or max(mx) >= _KEY_HALF:
-            raise ValueError(
-                "SparseTSDFVolume: a point lies more than 2^20 blocks from the origin; "
-                "use a larger voxel_size or an origin nearer the scene."
-            )
-        dims = [int(x1 - x0) + 1 for x0, x1 in zip(mn, mx, strict=True)]
-        n_box = dims[0] * dims[1] * dims[2]
-        # bitmap index: pattern (sx, sy, sz) · n_box + row-major offset of the first block,
-        # = (w_lo - w_span)·lo + w_span·hi - w_lo·mn, integers exact in float32 below 2^24
-        w_lo = [dims[1] * dims[2], dims[2], 1]
-        w_span = [4 * n_box, 2 * n_box, n_box]
-        big = max(max(map(abs, mn)), max(map(abs, mx))) + 1
-        dt = torch.float32 if big * (sum(w_lo) + sum(w_span)) < 2**24 else torch.float64
-        w = torch.tensor([a - s for a, s in zip(w_lo, w_span, strict=True)] + w_span, dtype=dt)
-        w = w.to(self.device)
-        lo, hi = lo.to(dt), hi.to(dt)
-        idx = torch.mv(lo.T, w[:3]).add_(torch.mv(hi.T, w[3:]))
-        idx = idx.add_(-sum(a * m for a, m in zip(w_lo, mn, strict=True)))
-        marks = torch.zeros(8 * n_box, dtype=torch.bool, device=self.device)
-        marks.index_fill_(0, idx.to(torch.int64), True)
+        mn, dims, marks = self._bitmap_marks(qb, (r + b - 1) / b, r / b)
         g = marks.view(2, 2, 2, *dims)
         for axis in range(3):  # dilate along x, then y, then z: (2,)^k + box → (2,)^(k-1) + box
             spans = g[1]
@@ -675,6 +673,30 @@ class SparseTSDFVolume:
             [flat // (dims[1] * dims[2]), (flat // dims[2]) % dims[1], flat % dims[2]], 1
         )
         return k + torch.tensor([int(x) for x in mn], device=self.device)
+
+    def _bitmap_marks(self, qb: Tensor, a: float, c: float) -> tuple[list, list, Tensor]:
+        """:meth:`_blocks_near_bitmap`'s marks by tensor ops: ``(mn, dims, marks)``, the
+        box's first block and size and the ``(8 · prod(dims),)`` bool bitmap."""
+        lo = torch.sub(qb, a).ceil_()
+        hi = torch.add(qb, c).floor_()
+        bounds = torch.cat([lo.amin(1), hi.amax(1)]).tolist()  # one sync
+        mn, mx = bounds[:3], bounds[3:]
+        dims = _box_dims(mn, mx)
+        n_box = dims[0] * dims[1] * dims[2]
+        # bitmap index: pattern (sx, sy, sz) · n_box + row-major offset of the first block,
+        # = (w_lo - w_span)·lo + w_span·hi - w_lo·mn, integers exact in float32 below 2^24
+        w_lo = [dims[1] * dims[2], dims[2], 1]
+        w_span = [4 * n_box, 2 * n_box, n_box]
+        big = max(max(map(abs, mn)), max(map(abs, mx))) + 1
+        dt = torch.float32 if big * (sum(w_lo) + sum(w_span)) < 2**24 else torch.float64
+        w = torch.tensor([x - y for x, y in zip(w_lo, w_span, strict=True)] + w_span, dtype=dt)
+        w = w.to(self.device)
+        lo, hi = lo.to(dt), hi.to(dt)
+        idx = torch.mv(lo.T, w[:3]).add_(torch.mv(hi.T, w[3:]))
+        idx = idx.add_(-sum(x * m for x, m in zip(w_lo, mn, strict=True)))
+        marks = torch.zeros(8 * n_box, dtype=torch.bool, device=self.device)
+        marks.index_fill_(0, idx.to(torch.int64), True)
+        return mn, dims, marks
 
     def _fuse_blocks(self, slots: Tensor, frame: FrameInputs, weight: float) -> None:
         """Update every voxel of the blocks ``slots`` ``(M,)`` with one frame, ``chunk``
@@ -699,6 +721,18 @@ class SparseTSDFVolume:
         c = Kp @ frame.T_cam_world[:3, 3]
         local = (A * self.voxel_size).float() @ self._local.T.float()  # (3, n)
         tables = (lookup.view(-1), colors, local, (w + 1.0, h + 1.0), inv_t)
+        if self._kernel is not None:
+            corner = self.origin + self.block_coords[slots].double() * (
+                self.block_size * self.voxel_size
+            )
+            hc = torch.addmm(c[None], corner, A.T).float().T.contiguous()  # (3, M)
+            no_color = np.zeros((0, 0), np.float32)
+            self._kernel(
+                self._store.numpy(), slots.numpy(), hc.numpy(), local.numpy(),
+                lookup.view(-1).numpy(), no_color if colors is None else colors.numpy(),
+                w + 2, w + 1.0, h + 1.0, inv_t, weight,
+            )  # fmt: skip
+            return
         for start in range(0, slots.numel(), self.chunk):
             sl = slots[start : start + self.chunk]
             corner = self.origin + self.block_coords[sl].double() * (
@@ -719,7 +753,7 @@ class SparseTSDFVolume:
         uv[0].clamp_(0.0, u_max)  # u'', v'' clamped to the padding
         uv[1].clamp_(0.0, v_max)
         if behind:
-            uv[0].masked_fill_(z <= 0, 0.0)  # reads the padding
+            uv.masked_fill_((z <= 0)[None], 0.0)  # reads the padding
         pix = uv.to(torch.int32)  # floor (all >= 0)
         pix = torch.add(pix[0], pix[1], alpha=wp).view(-1)
         sdf = lookup.index_select(0, pix).view(m, n).sub_(z).mul_(inv_t)  # (D - z) / trunc
