@@ -2,9 +2,10 @@
 
 Eager PyTorch fuses a frame into its blocks in about 25 passes over their voxels (project,
 clamp, look up, test, average, each a full tensor); this kernel makes one loop over them
-with Numba (no-python mode, one thread, no fast-math), doing the very same float32
-operations in the same order as the tensor path (``SparseTSDFVolume._fuse_chunk``), and
-touching the storage only where a voxel is observed. It is used on CPU where Numba is
+with Numba (no-python mode, one thread, no fast-math; compiled on first use, ~1 s, and
+cached on disk by Numba), doing the very same float32 operations in the same order as the
+tensor path (``SparseTSDFVolume._fuse_chunk``), and touching the storage only where a voxel
+is observed. It is used on CPU where Numba is
 installed; the tensor path stays the reference (and the CUDA path), and the two are tested
 equal voxel by voxel.
 """
@@ -84,8 +85,8 @@ def _lerp_py(a, b, t):
 
 
 if njit is not None:
-    _lerp = njit(cache=False, inline="always")(_lerp_py)
-    fuse_blocks = njit(cache=False, nogil=True)(_fuse_blocks_py)
+    _lerp = njit(cache=True, inline="always")(_lerp_py)
+    fuse_blocks = njit(cache=True, nogil=True)(_fuse_blocks_py)  # compiled once, cached
 else:  # pragma: no cover
     _lerp = _lerp_py
     fuse_blocks = None
