@@ -50,7 +50,6 @@ def _uptime() -> str:
         return "load average: " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-
 def scene(args) -> dict:
     """Render the frames and build ``reconstruct_sequence``'s lattice for them."""
     from depthstream.data.synth.renderer import render_sequence
@@ -202,7 +201,9 @@ def main() -> None:
         import open3d as o3d
     except ImportError:
         o3d = None
-    print(f"machine: {platform.platform()} | processor: {processor_name()} | cores: {os.cpu_count()}")
+    print(
+        f"machine: {platform.platform()} | processor: {processor_name()} | cores: {os.cpu_count()}"
+    )
     print(
         f"torch {torch.__version__} ({torch.get_num_threads()} threads, depthstream on {args.device})"
         f" | open3d {getattr(o3d, '__version__', 'not installed')}"

@@ -38,15 +38,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from depthstream.geometry.camera import backproject, transform_points
 from depthstream.geometry.pose import invert_transform
+from depthstream.reconstruction import tsdf_kernels
 from depthstream.reconstruction.mesh import (
     marching_cubes_blocks,
     marching_cubes_observed,
     weld_vertices,
 )
 from depthstream.reconstruction.pointcloud import colors_to_uint8, depth_to_points
-from depthstream.reconstruction import tsdf_kernels
 
 
 @dataclass
