@@ -2,8 +2,8 @@
 
 Eager PyTorch fuses a frame into its blocks in about 25 passes over their voxels (project,
 clamp, look up, test, average, each a full tensor); this kernel makes one loop over them
-with Numba (no-python mode, one thread, no fast-math; compiled on first use, ~1 s, and
-cached on disk by Numba), doing the very same float32 operations in the same order as the
+with Numba (no-python mode, one thread, no fast-math; the first call compiles it, ~1 s, or
+loads it from Numba's on-disk cache, ~0.4 s), doing the very same float32 operations in the same order as the
 tensor path (``SparseTSDFVolume._fuse_chunk``), and touching the storage only where a voxel
 is observed. It is used on CPU where Numba is
 installed; the tensor path stays the reference (and the CUDA path), and the two are tested
