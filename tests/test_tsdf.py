@@ -464,6 +464,8 @@ def test_sparse_volume_bad_input():
         SparseTSDFVolume(0.0)
     with pytest.raises(ValueError, match="block_size must be an integer >= 2"):
         SparseTSDFVolume(0.1, block_size=1)
+    with pytest.raises(ValueError, match="kernel must be auto or torch"):
+        SparseTSDFVolume(0.1, kernel="numba")
     vol = SparseTSDFVolume(0.1)
     with pytest.raises(ValueError, match=r"depth must be \(H, W\)"):
         vol.integrate(torch.ones(2, 3, 4), K, torch.eye(4))
