@@ -464,13 +464,16 @@ def test_sparse_volume_bad_input():
         SparseTSDFVolume(0.0)
     with pytest.raises(ValueError, match="block_size must be an integer >= 2"):
         SparseTSDFVolume(0.1, block_size=1)
-    with pytest.raises(ValueError, match="kernel must be auto or torch"):
-        SparseTSDFVolume(0.1, kernel="numba")
     vol = SparseTSDFVolume(0.1)
     with pytest.raises(ValueError, match=r"depth must be \(H, W\)"):
         vol.integrate(torch.ones(2, 3, 4), K, torch.eye(4))
     vol.integrate(torch.zeros(H, W), K, torch.eye(4))  # no valid depth: nothing allocated
     assert vol.num_blocks == 0
+
+
+def test_sparse_volume_rejects_an_unknown_kernel():
+    with pytest.raises(ValueError, match="kernel must be auto or torch"):
+        SparseTSDFVolume(0.1, kernel="numba")
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
