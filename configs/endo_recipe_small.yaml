@@ -1,8 +1,11 @@
 # CPU recipe for the endoscopic full model (issue 17): configs/endo_full.yaml (ID 4: attention,
 # inter-layer loss, motion + appearance + correspondence modules, two-stage step) at 64x96
-# with batch 4 and Adam 1e-3 constant instead of 256x320 and 1e-4 -> 1e-5, so that it learns in
-# minutes on 2 cores. Pose pairs and output scale are monodepth2's (training/monocular.py).
-# docs/endoscopy.md gives the command and the measured result.
+# with batch 4, so that it trains in about half an hour on 2 cores. Learning rate: the
+# paper's / AF-SfMLearner's 1e-4 (its x0.1 drop moved from epoch 10 of 20 to epoch 15 of 20).
+# Adam 1e-3 (this recipe's earlier value) drives every decoder level but the coarsest to the
+# sigmoid's bound (a flat min_depth map) within 20 steps and depth never learns
+# (docs/endoscopy.md, "Does it learn?"). Pose pairs and output scale are monodepth2's
+# (training/monocular.py). docs/endoscopy.md gives the command and the measured result.
 base: endo_full.yaml
 name: endo_recipe_small
 data:
@@ -10,10 +13,11 @@ data:
   width: 96
   num_workers: 0
 optim:
-  lr: 1.0e-3
-  schedule: constant
+  lr: 1.0e-4
+  schedule: step
+  step_start: 15
 train:
-  epochs: 15
+  epochs: 20
   batch_size: 4
   log_every: 10
   image_every: 1000

@@ -217,6 +217,73 @@ def test_af_sfmlearner_pose_order_and_scale_learn_no_depth(cavity):
     assert _endoscopic_run(cavity, *AF_SFMLEARNER_POSE) > 0.9 * constant
 
 
+
+class TinyPairEncoder(nn.Module):
+    """A five-level strided-conv encoder of a frame pair ``(B, 6, H, W)`` (strides 2 … 32),
+    standing in for ``endo_resnet18`` inside the appearance and correspondence modules."""
+
+    def __init__(self):
+        super().__init__()
+        self.num_ch_enc = [16, 24, 32, 48, 64]
+        chans = [6] + self.num_ch_enc
+        self.levels = nn.ModuleList([_block(chans[i], chans[i + 1], 2) for i in range(5)])
+
+    def forward(self, x: torch.Tensor) -> list:
+        feats = []
+        for level in self.levels:
+            x = level(x if not feats else feats[-1])
+            feats.append(x)
+        return feats
+
+
+def _small_pair_maps(net: nn.Module, num_scales: int) -> nn.Module:
+    """``net`` (an ``AppearanceNet`` / ``CorrespondenceNet``) with :class:`TinyPairEncoder` and
+    its own decoder rebuilt on it (same heads, activation and initialisation)."""
+    from depthstream.models.endo_depth import EndoDecoder
+
+    net.encoder = TinyPairEncoder()
+    net.decoder = EndoDecoder(
+        net.encoder.num_ch_enc, num_scales, net.out_channels, activation=net.activation,
+        head_layers=1, head_init_std=net.head_init_std,
+    )
+    return net
+
+
+def test_endoscopic_full_model_learns_median_scaled_depth(cavity):
+    # ID 4 (configs/endo_full.yaml): appearance and correspondence modules on, the two-stage
+    # step of the trainer (stage 1: the correspondence net with its own optimiser; stage 2:
+    # depth, motion, appearance). Small networks stand in for the ResNets; the objective,
+    # the modules' decoders and heads, the losses and the stages are the real ones.
+    from depthstream.training.monocular import EndoscopicObjective
+    from depthstream.training.trainer import build_optimizer, train_step
+
+    h, w = ENDO_HW
+    cfg = load_config(
+        CONFIGS / "endo_full.yaml",
+        [f"data.height={h}", f"data.width={w}", "model.num_scales=4", "objective.level_weights=[]",
+         "optim.lr=1e-3"],
+    )
+    objective = EndoscopicObjective(cfg)
+    torch.manual_seed(0)
+    model = SmallDepthNet(1, cfg.model.min_depth, cfg.model.max_depth)
+    objective.pose_net = SmallPoseNet(objective.pose_net.decoder.output_scale)
+    _small_pair_maps(objective.appearance_net, 4)
+    flow_net = _small_pair_maps(objective.correspondence_net, 5)
+    objective.flow_optimizer = build_optimizer(flow_net.parameters(), cfg.optim)
+    flow_net.requires_grad_(False)  # outside stage 1, as the objective keeps it
+    params = list(model.parameters()) + [p for p in objective.parameters() if p.requires_grad]
+    assert not any(p is q for p in params for q in flow_net.parameters())
+    optimizer = build_optimizer(params, cfg.optim)
+    history = [train_step(model, objective, cavity, optimizer)[0] for _ in range(40)]
+    with torch.no_grad():
+        _, out = objective(model, cavity)
+    constant = constant_abs_rel(cavity["depth"], 150.0, median_scaling=True)
+    score = abs_rel(out["depth"], cavity["depth"], 150.0, median_scaling=True)
+    assert score < 0.6 * constant, (score, constant)
+    for key in ("photometric", "correspondence/loss"):  # both stages lower their own loss
+        assert float(history[-1][key]) < 0.8 * float(history[0][key]), key
+
+
 # ----------------------------------------------------------------------------- monocular objectives
 #
 # Overfitting the monodepth2 objective on a driving sequence beats the constant predictor in
