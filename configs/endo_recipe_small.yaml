@@ -1,25 +1,18 @@
 # CPU recipe for the endoscopic full model (issue 17): configs/endo_full.yaml (ID 4: attention,
 # inter-layer loss, motion + appearance + correspondence modules, two-stage step) at 64x96
-# with batch 4, so that it trains in about half an hour on 2 cores. Learning rate: the
-# paper's / AF-SfMLearner's 1e-4 (they drop it x0.1 after 10 of 20 epochs; not here).
-# Adam 1e-3 (this recipe's earlier value) drives every decoder level but the coarsest to the
-# sigmoid's bound (a flat min_depth map) within 20 steps and depth never learns
-# (docs/endoscopy.md, "Does it learn?"). Pose pairs and output scale are monodepth2's
-# (training/monocular.py). Augmentation off and 15 epochs: its measured run beat the same recipe
-# with flips + colour jitter (docs/endoscopy.md).
-# docs/endoscopy.md gives the command and the measured result.
+# with batch 4 and Adam 1e-3 constant instead of 256x320 and 1e-4 -> 1e-5, so that it learns in
+# minutes on 2 cores. Pose pairs and output scale are monodepth2's (training/monocular.py).
+# It does not learn: Adam 1e-3 saturates the real networks' disparity at its bound;
+# configs/endo_recipe_cpu.yaml (lr 1e-4) is the recipe that learns (docs/endoscopy.md).
 base: endo_full.yaml
 name: endo_recipe_small
 data:
   height: 64
   width: 96
   num_workers: 0
-  augment:
-    enabled: false
 optim:
-  lr: 1.0e-4
-  schedule: step
-  step_start: 15
+  lr: 1.0e-3
+  schedule: constant
 train:
   epochs: 15
   batch_size: 4
