@@ -2,7 +2,8 @@
 # inter-layer loss, motion + appearance + correspondence modules, two-stage step) at 64x96
 # with batch 4 and Adam 1e-3 constant instead of 256x320 and 1e-4 -> 1e-5, so that it learns in
 # minutes on 2 cores. Pose pairs and output scale are monodepth2's (training/monocular.py).
-# docs/endoscopy.md gives the command and the measured result.
+# It does not learn: Adam 1e-3 saturates the real networks' disparity at its bound;
+# configs/endo_recipe_cpu.yaml (lr 1e-4) is the recipe that learns (docs/endoscopy.md).
 base: endo_full.yaml
 name: endo_recipe_small
 data:
