@@ -526,3 +526,20 @@ def test_configs_follow_the_papers_schedule_and_lr_rule():
             cfg.objective.smoothness_weight,
             cfg.objective.lr_consistency_weight,
         ) == (1, 0.1, 1)
+
+
+def test_cpu_recipe_keeps_the_papers_loss_and_augmentation_and_the_schedules_shape():
+    # configs/stereo_recipe.yaml (issue 17's CPU recipe, docs/stereo.md) is a named lighter
+    # variant: only the encoder, the resolution, the batch, the lr and the epoch count may differ
+    # from _base.yaml; the schedule keeps monodepth's shape (constant for 60 % of the epochs,
+    # then halved every 20 %, as 30 / 10 of 50 epochs)
+    base = load_config(CONFIGS / "_base.yaml")
+    cfg = load_config(CONFIGS.parent / "stereo_recipe.yaml")
+    assert cfg.objective == base.objective and cfg.data.augment == base.data.augment
+    assert (cfg.model.encoder, cfg.model.num_scales) == ("resnet18", 4)
+    assert cfg.model.decoder_args["num_output_channels"] == 2 and cfg.data.stereo
+    o, epochs = cfg.optim, cfg.train.epochs
+    assert (o.schedule, o.betas, o.eps) == ("step", [0.9, 0.999], 1e-8)
+    marks = [0, round(0.6 * epochs) - 1, round(0.6 * epochs), round(0.8 * epochs) - 1, round(0.8 * epochs), epochs - 1]
+    assert [lr_factor(e, o) for e in marks] == [1.0, 1.0, 0.5, 0.5, 0.25, 0.25]
+    StereoObjective(cfg)  # the objective accepts the recipe
