@@ -540,6 +540,7 @@ def test_cpu_recipe_keeps_the_papers_loss_and_augmentation_and_the_schedules_sha
     assert cfg.model.decoder_args["num_output_channels"] == 2 and cfg.data.stereo
     o, epochs = cfg.optim, cfg.train.epochs
     assert (o.schedule, o.betas, o.eps) == ("step", [0.9, 0.999], 1e-8)
-    marks = [0, round(0.6 * epochs) - 1, round(0.6 * epochs), round(0.8 * epochs) - 1, round(0.8 * epochs), epochs - 1]
+    drop1, drop2 = round(0.6 * epochs), round(0.8 * epochs)
+    marks = [0, drop1 - 1, drop1, drop2 - 1, drop2, epochs - 1]
     assert [lr_factor(e, o) for e in marks] == [1.0, 1.0, 0.5, 0.5, 0.25, 0.25]
     StereoObjective(cfg)  # the objective accepts the recipe
