@@ -2,7 +2,7 @@
 # inter-layer loss, motion + appearance + correspondence modules, two-stage step) at 64x96
 # with batch 4, so that it trains in about half an hour on 2 cores. Learning rate: the
 # paper's / AF-SfMLearner's 1e-4 (they drop it x0.1 after 10 of 20 epochs; not here).
-# Adam 1e-3 (configs/endo_recipe_small.yaml, kept as the failing first recipe) drives every decoder level but the coarsest to the
+# Adam 1e-3 (the first recipe's rate; `optim.lr=1e-3` reproduces it) drives every decoder level but the coarsest to the
 # sigmoid's bound (a flat min_depth map) within 20 steps and depth never learns
 # (docs/endoscopy.md, "Does it learn?"). Pose pairs and output scale are monodepth2's
 # (training/monocular.py). Augmentation off and 15 epochs: its measured run beat the same recipe

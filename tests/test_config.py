@@ -219,9 +219,10 @@ def test_endo_ablation_rows_change_only_their_table_5_switches(row, attention, l
 
 
 def test_cpu_recipes_keep_the_papers_losses():
-    endo = load_config(CONFIGS / "endo_recipe_small.yaml")
+    endo = load_config(CONFIGS / "endo_recipe_cpu.yaml")
     assert endo.objective == load_config(CONFIGS / "endo_full.yaml").objective
-    assert (endo.optim.schedule, endo.optim.lr, endo.data.height, endo.data.width) == ("constant", 1e-3, 64, 96)
+    # the paper's / AF-SfMLearner's 1e-4: at 1e-3 the disparity saturates at its bound (docs/endoscopy.md)
+    assert (endo.optim.schedule, endo.optim.lr, endo.data.height, endo.data.width) == ("constant", 1e-4, 64, 96)
     stereo = load_config(CONFIGS / "stereo_recipe_small.yaml")
     assert stereo.objective == StereoObjectiveConfig("stereo", 0.85, 1.0, 0.1, 1.0, 0.3)
     assert stereo.model.decoder_args["num_output_channels"] == 2 and stereo.data.stereo
