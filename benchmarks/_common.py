@@ -105,3 +105,30 @@ def cached_record(path: Path, fresh: bool, settings: dict, **also: Any) -> dict 
         return None
     print(f"{record.get('row', path.stem)}: reusing the cached result in {path}")
     return record
+
+
+def seed_spread(values: dict[str, list[float]], reference: str, higher_is_better: bool = False) -> dict[str, dict]:
+    """Mean and spread of one metric over training seeds per row, and each row's verdict against ``reference``.
+
+    ``values`` maps a row to its metric, one value per seed. Per row: ``mean``, ``std`` (sample
+    standard deviation, n - 1; 0 for one seed), ``n``, ``delta`` (row mean minus the reference
+    mean) and ``verdict``: the difference counts only when it exceeds the two spreads together,
+    ``|delta| > std_row + std_ref`` ("better"/"worse" by the metric's direction, else "within
+    spread"; "one seed" when either row has fewer than two values; "-" for the reference itself).
+    """
+    import statistics
+
+    stats = {row: {"mean": statistics.fmean(v), "std": statistics.stdev(v) if len(v) > 1 else 0.0, "n": len(v)}
+             for row, v in values.items()}
+    ref = stats[reference]
+    for row, s in stats.items():
+        s["delta"] = s["mean"] - ref["mean"]
+        if row == reference:
+            s["verdict"] = "-"
+        elif min(s["n"], ref["n"]) < 2:
+            s["verdict"] = "one seed"
+        elif abs(s["delta"]) > s["std"] + ref["std"]:
+            s["verdict"] = "better" if (s["delta"] > 0) == higher_is_better else "worse"
+        else:
+            s["verdict"] = "within spread"
+    return stats

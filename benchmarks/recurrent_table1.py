@@ -21,6 +21,14 @@ Table 1 as markdown with the machine, the budget and the data size.
    clips covers the training frames once, as one epoch of the baseline does, so every row
    sees the same frames the same number of times.
 
+4. **Training seeds** (``--train-seeds 0,1,2``): the data is rendered once with ``--seed``;
+   every listed seed trains every requested row (the "+ weights" rows from the baseline of
+   the same seed), under ``<out>/runs/seed<N>/`` with its results cached in
+   ``<out>/results/seed<N>/`` (the seed is part of the cache key). After the per-seed tables
+   comes one with each metric's mean ± std (sample, n - 1) over the seeds and, per row, whether
+   its difference from the Baseline exceeds the spread: ``|Δmean| > std_row + std_baseline``
+   (``_common.seed_spread``), for RMSE, Abs Rel and δ<1.25.
+
 Checkpoint sizes add up (model + Adam state, 60-230 MB each): ``last.pt`` files and
 consumed stage-1 checkpoints are deleted unless ``--keep-checkpoints``. Finished rows are
 cached in ``<out>/results/<row>.json`` and reused by a later run with the same settings
@@ -34,6 +42,7 @@ Usage::
     python benchmarks/recurrent_table1.py --out runs/table1       # 96x320, 8 x 60 frames, 20 epochs
     python benchmarks/recurrent_table1.py --epochs 10 --rows baseline,convgru,convgru_weights_mod3_elu
     python benchmarks/recurrent_table1.py --height 192 --width 640 --device cuda
+    python benchmarks/recurrent_table1.py --rows baseline,convgru_weights_mod3 --train-seeds 0,1,2
 """
 
 from __future__ import annotations
@@ -141,12 +150,17 @@ def _network_args(stem: str) -> dict:
 
 
 def run_row(
-    stem: str, args: argparse.Namespace, common: list[str], data_root: Path, baseline_ckpt: Path | None
+    stem: str, args: argparse.Namespace, common: list[str], data_root: Path, baseline_ckpt: Path | None,
+    tag: str = "",
 ) -> dict:
-    """Train one Table 1 row (both stages for recurrent rows), evaluate it online; returns its record."""
+    """Train one Table 1 row (both stages for recurrent rows), evaluate it online; returns its record.
+
+    ``tag`` (e.g. ``seed1``) puts its runs and evaluation under ``<out>/runs/<tag>/``, ``<out>/eval/<tag>/``.
+    """
     out = Path(args.out)
+    runs, evals = out / "runs" / tag, out / "eval" / tag
     config = CONFIGS / f"{stem}.yaml"
-    run_dir = out / "runs" / stem
+    run_dir = runs / stem
     cfg = load_config(config, common)
     recurrent = cfg.data.sequence_length > 1
     stage2 = args.stage2_epochs if recurrent else 0
@@ -165,13 +179,13 @@ def run_row(
     seconds = bench.train_seconds(run_dir)
     final = run_dir / "best.pt"
     if stage2 > 0:
-        stage2_dir = out / "runs" / f"{stem}_stage2"
+        stage2_dir = runs / f"{stem}_stage2"
         train_stage2(load_config(config, overrides + stage2_overrides(final, stage2_dir, stage2)))
         seconds += bench.train_seconds(stage2_dir)
         _tidy(run_dir, keep_best=args.keep_checkpoints)
         final = stage2_dir / "best.pt"
         run_dir = stage2_dir
-    metrics = evaluate_online_cli(final, data_root, out / "eval" / stem, args.device)
+    metrics = evaluate_online_cli(final, data_root, evals / stem, args.device)
     keep = args.keep_checkpoints or stem == "baseline"
     if not args.keep_checkpoints:
         (run_dir / "last.pt").unlink(missing_ok=True)
@@ -194,6 +208,77 @@ def format_table(records: list[dict], header: str) -> str:
     return "\n".join(lines)
 
 
+def train_rows(stems: list[str], args: argparse.Namespace, common: list[str], data_root: Path,
+               settings: dict, tag: str, t0: float) -> list[dict]:
+    """Train (or read from the cache) every row of ``stems`` with one training seed; their records.
+
+    ``tag`` (empty, or ``seed<N>`` with ``--train-seeds``) names the sub-folder of the runs, the
+    evaluations and the cached results, so that each training seed has its own baseline.
+    """
+    out = Path(args.out)
+    results_dir = out / "results" / tag
+    results_dir.mkdir(parents=True, exist_ok=True)
+    baseline_ckpt = out / "runs" / tag / "baseline" / "best.pt"
+    records = []
+    for stem in stems:
+        cached = results_dir / f"{stem}.json"
+        network = _network_args(stem)
+        # a record from before the network check has no "network"; one whose config has since
+        # changed the network (e.g. its widths) is retrained
+        record = bench.cached_record(cached, args.fresh, settings, network=network)
+        if record is not None:
+            records.append(record)
+            continue
+        print(f"{stem} {tag}: training ({time.time() - t0:.0f} s so far)")
+        sys.stdout.flush()
+        record = run_row(stem, args, common, data_root, baseline_ckpt if baseline_ckpt.is_file() else None, tag)
+        record["settings"] = settings
+        record["network"] = network
+        cached.write_text(json.dumps(record, indent=2))
+        print(f"{stem} {tag}: RMSE {record['metrics']['rmse']:.3f}, abs_rel {record['metrics']['abs_rel']:.3f} "
+              f"({record['train_seconds']:.0f} s training)")
+        sys.stdout.flush()
+        records.append(record)
+    return records
+
+
+def seed_table(per_seed: dict[int, list[dict]]) -> str:
+    """Markdown: per row mean ± std over the training seeds of every metric, and each row's verdict
+    against the Baseline (:func:`_common.seed_spread`: a difference counts when
+    ``|mean_row - mean_baseline| > std_row + std_baseline``) for RMSE, Abs Rel and δ<1.25."""
+    names = {stem: name for stem, name, _ in ROWS}
+    stems = [rec["row"] for rec in next(iter(per_seed.values()))]
+    spreads = {}
+    for key, _ in COLUMNS:
+        values = {stem: [next(r["metrics"][key] for r in recs if r["row"] == stem) for recs in per_seed.values()]
+                  for stem in stems}
+        spreads[key] = bench.seed_spread(values, "baseline", higher_is_better=key.startswith("a")) \
+            if "baseline" in stems else None
+    verdict_keys = [("rmse", "RMSE"), ("abs_rel", "Abs Rel"), ("a1", "δ<1.25")]
+    lines = [f"Mean ± std (sample, n - 1) over training seeds {', '.join(map(str, per_seed))}; verdict against "
+             "the Baseline: |Δmean| > std_row + std_baseline.", "",
+             "| Method | " + " | ".join(h for _, h in COLUMNS) + " | "
+             + " | ".join(f"{h} vs Baseline" for _, h in verdict_keys) + " |",
+             "|---|" + "---:|" * len(COLUMNS) + ":---:|" * len(verdict_keys)]
+    for stem in stems:
+        cells = [f"{spreads[k][stem]['mean']:.3f} ± {spreads[k][stem]['std']:.3f}" for k, _ in COLUMNS]
+        verdicts = [f"{spreads[k][stem]['delta']:+.3f} {spreads[k][stem]['verdict']}"
+                    if spreads[k] and stem != "baseline" else "-" for k, _ in verdict_keys]
+        lines.append(f"| {names[stem]} | " + " | ".join(cells) + " | " + " | ".join(verdicts) + " |")
+    return "\n".join(lines)
+
+
+def parse_seeds(parser: argparse.ArgumentParser, text: str) -> list[int]:
+    """The comma-separated ``--train-seeds`` as distinct integers; anything else is a usage error."""
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        parser.error(f"--train-seeds must be comma-separated integers, not '{text}'.")
+    if len(set(seeds)) != len(seeds):
+        parser.error(f"--train-seeds lists a seed twice ('{text}'): runs of one seed are identical.")
+    return seeds
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = bench.table_parser(__doc__,
                                 "smoke run: 3 sequences x 12 frames at 64x192, 2 epochs (1 + 1), clips of 4, batch 2 "
@@ -203,7 +288,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--width", type=int, default=320)
     parser.add_argument("--sequences", type=int, default=8, help="rendered sequences (last: test, one before: val)")
     parser.add_argument("--frames", type=int, default=60, help="frames per sequence")
-    parser.add_argument("--seed", type=int, default=0, help="render and training seed")
+    parser.add_argument("--seed", type=int, default=0, help="render seed, and training seed without --train-seeds")
+    parser.add_argument("--train-seeds", default="",
+                        help="comma-separated training seeds: every row is trained once per seed on the data "
+                             "rendered with --seed ('+ weights' rows from the baseline of the same seed); "
+                             "prints mean ± std over the seeds")
     parser.add_argument("--epochs", type=int, default=20, help="epochs per row (recurrent rows: both stages together)")
     parser.add_argument("--stage2-epochs", type=int, default=None,
                         help="of those, epochs of stage 2 (frozen h0); default half; 0: one stage")
@@ -220,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= args.stage2_epochs < args.epochs:
         parser.error("--stage2-epochs must be at least 0 and below --epochs.")
     stems = bench.select_rows(parser, args.rows, [stem for stem, _, _ in ROWS])  # the paper's order, baseline first
+    train_seeds = parse_seeds(parser, args.train_seeds)
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -229,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     spec = render_data(data_root, args.sequences, args.frames, args.height, args.width, args.seed)
     common = [
         f"data.root={data_root}", f"data.height={args.height}", f"data.width={args.width}",
-        "data.depth_source=proj_depth", "data.num_workers=0", f"train.seed={args.seed}",
+        "data.depth_source=proj_depth", "data.num_workers=0",
         f"train.device={args.device}", "train.progress=false",
     ]
     if args.lr is not None:
@@ -237,51 +327,44 @@ def main(argv: list[str] | None = None) -> int:
     settings = {k: getattr(args, k) for k in ("height", "width", "sequences", "frames", "seed", "epochs",
                                               "stage2_epochs", "clip_length", "clip_batch", "frame_batch", "lr")}
     settings["code"] = bench.code_version()  # a row trained by other code is retrained
-    results_dir = out / "results"
-    results_dir.mkdir(parents=True, exist_ok=True)
-    baseline_ckpt = out / "runs" / "baseline" / "best.pt"
-    records = []
-    for stem in stems:
-        cached = results_dir / f"{stem}.json"
-        network = _network_args(stem)
-        # a record from before the network check has no "network"; one whose config has since
-        # changed the network (e.g. its widths) is retrained
-        record = bench.cached_record(cached, args.fresh, settings, network=network)
-        if record is not None:
-            records.append(record)
-            continue
-        print(f"{stem}: training ({time.time() - t0:.0f} s so far)")
-        sys.stdout.flush()
-        record = run_row(stem, args, common, data_root, baseline_ckpt if baseline_ckpt.is_file() else None)
-        record["settings"] = settings
-        record["network"] = network
-        cached.write_text(json.dumps(record, indent=2))
-        print(f"{stem}: RMSE {record['metrics']['rmse']:.3f}, abs_rel {record['metrics']['abs_rel']:.3f} "
-              f"({record['train_seconds']:.0f} s training)")
-        records.append(record)
+    per_seed: dict[int, list[dict]] = {}
+    for seed in train_seeds or [args.seed]:
+        tag = f"seed{seed}" if train_seeds else ""
+        per_seed[seed] = train_rows(stems, args, [*common, f"train.seed={seed}"], data_root,
+                                    {**settings, "train_seed": seed}, tag, t0)
+    print_tables(args, spec, data_root, per_seed, bool(train_seeds), time.time() - t0)
+    return 0
 
+
+def print_tables(args: argparse.Namespace, spec: dict, data_root: Path, per_seed: dict[int, list[dict]],
+                 seeds_table: bool, wall: float) -> None:
+    """Print (and write to ``<out>/table1.md``/``.json``) Table 1 of each training seed, and with
+    ``--train-seeds`` the mean ± std table over the seeds (:func:`seed_table`)."""
+    from depthstream.core.device import select_device
     from depthstream.data.formats import open_layout
 
     layout = open_layout("kitti_raw", str(data_root), depth_source="proj_depth")
     sizes = {split: len(layout.split(split)) for split in ("train", "val", "test")}
-    test_frames = int(records[0]["metrics"]["count"]) if records else 0
-    from depthstream.core.device import select_device
-
+    first = next(iter(per_seed.values()))
+    test_frames = int(first[0]["metrics"]["count"]) if first else 0
     machine = machine_description(select_device(args.device)).replace("\n", "; ")
     header = "\n".join([
         f"Table 1 on synthetic driving data ({spec['sequences']} sequences x {spec['frames']} frames at "
-        f"{args.height}x{args.width}, seed {args.seed}; split entries train {sizes['train']}, val {sizes['val']}, "
+        f"{args.height}x{args.width}, render seed {args.seed}; split entries train {sizes['train']}, val {sizes['val']}, "
         f"test {sizes['test']}; dense proj_depth GT; online evaluation over the complete test sequence, "
         f"{test_frames} frames scored, Garg crop, 80 m cap).",
         f"Budget per row: {args.epochs} epochs (recurrent rows: {args.epochs - args.stage2_epochs} with a learnable h0 "
         f"+ {args.stage2_epochs} with it frozen), Adam {args.lr or 1e-4:g} x 0.96/epoch; baseline batch {args.frame_batch} frames, "
         f"recurrent batch {args.clip_batch} clips of {args.clip_length} frames; ImageNet weights: none.",
-        f"Machine: {machine}. Total wall time {time.time() - t0:.0f} s.",
+        f"Machine: {machine}. Total wall time {wall:.0f} s.",
     ])
-    table = format_table(records, header)
+    tables = [format_table(recs, f"Training seed {seed}:") for seed, recs in per_seed.items()]
+    if seeds_table:
+        tables.append(seed_table(per_seed))
+    table = header + "\n\n" + "\n\n".join(tables)
     print("\n" + table)
-    bench.write_tables(out, "table1", table, records)
-    return 0
+    bench.write_tables(Path(args.out), "table1", table,
+                       [rec for recs in per_seed.values() for rec in recs])
 
 
 if __name__ == "__main__":
