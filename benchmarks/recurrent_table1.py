@@ -89,6 +89,12 @@ COLUMNS = [
 assert {k for k, _ in COLUMNS} == set(METRIC_NAMES)
 
 
+#: ``evaluate`` options of Table 1's protocol, depthstream's dense-GT variant of the Eigen protocol
+#: (not ``evaluate``'s default, monodepth2's LiDAR ``eigen``): proj_depth GT in 1e-3 < gt < 80 m,
+#: Garg crop, the prediction's depth resized to the GT
+DENSE_GT_PROTOCOL = ["--depth-source", "proj_depth", "--gt-mask", "range", "--crop", "garg", "--resize", "depth",
+                     "--min-depth", "1e-3", "--max-depth", "80"]
+
 QUICK = {"sequences": 3, "frames": 12, "epochs": 2, "clip_length": 4, "clip_batch": 2, "frame_batch": 4,
          "height": 64, "width": 192}
 
@@ -124,7 +130,7 @@ def evaluate_online_cli(checkpoint: Path, data_root: Path, out_dir: Path, device
     from depthstream.cli import main as cli_main
 
     argv = ["evaluate", str(checkpoint), "--data", str(data_root), "--online", "--out", str(out_dir),
-            "--device", device]
+            "--device", device, *DENSE_GT_PROTOCOL]
     captured = io.StringIO()
     with contextlib.redirect_stdout(captured), contextlib.redirect_stderr(captured):
         code = cli_main(argv)

@@ -5,7 +5,9 @@ per entry of ``--seeds`` (a seed listed twice is trained twice), evaluates each 
 on the held-out test drive with the quickstart's protocol (Eigen metrics, Garg crop, 80 m),
 and prints one table: per run its seed, abs_rel, rmse, a1, the sum of the final weights, and
 whether it is bit-identical to the first run of the same seed; then mean ± std over the
-distinct seeds (the spread a reader should expect from the seed alone).
+distinct seeds (the spread a reader should expect from the seed alone). Each run trains in
+``<out>/run<i>_seed<seed>``: a rerun with the same ``--out`` reads a finished run back and
+resumes a killed one (``--resume``, to the same weights), so a long table can be stopped.
 
     python benchmarks/seed_repeat.py --seeds 0,0,1,2 --out /tmp/seeds
     python benchmarks/seed_repeat.py --seeds 0,0,1,2 --sequences 5 --frames 40 --height 192 --width 640 \
@@ -19,10 +21,10 @@ not the quickstart's numbers.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
-import time
 from pathlib import Path
 
 
@@ -40,9 +42,9 @@ def _train_and_score(data: Path, out: Path, seed: int, overrides: list[str]) -> 
         f"data.root={data}", f"train.out_dir={out}", f"train.seed={seed}", "train.progress=false",
         "train.device=cpu", *overrides,
     ])
-    t0 = time.time()
-    run = train_experiment(cfg)
-    seconds = time.time() - t0
+    resume = (out / "last.pt").is_file()  # a finished run is read back, a killed one resumes exactly
+    run = train_experiment(cfg, resume=resume)
+    seconds = sum(r.get("seconds", 0.0) for r in json.loads((run / "metrics.json").read_text()))
     weights = torch.load(run / "last.pt", weights_only=True)["model"]
     predictor = DepthPredictor.from_checkpoint(run / "best.pt", device="cpu")
     layout = open_layout(cfg.data.format, str(data), depth_source=cfg.data.depth_source)
@@ -82,6 +84,8 @@ def main() -> None:
         ref = first.setdefault(seed, r)
         r["identical"] = "-" if ref is r else ("yes" if all(torch.equal(r["weights"][k], ref["weights"][k]) for k in ref["weights"]) else "NO")
         runs.append(r)
+        print(f"run {i}: seed {seed}, abs_rel {r['abs_rel']:.6f}, identical to the seed's first run: {r['identical']}, "
+              f"{r['seconds']:.0f} s training", flush=True)
     print(f"\nmachine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{args.threads} threads; data {args.sequences} x {args.frames} frames at {args.height}x{args.width}; "
           f"overrides {' '.join(args.overrides)}")
