@@ -11,7 +11,8 @@ resumes a killed one (``--resume``, to the same weights), so a long table can be
 
     python benchmarks/seed_repeat.py --seeds 0,0,1,2 --out /tmp/seeds
     python benchmarks/seed_repeat.py --seeds 0,0,1,2 --sequences 5 --frames 40 --height 192 --width 640 \
-        --overrides train.epochs=12         # the quickstart's own size (~4 min per run on 2 cores)
+        --overrides train.epochs=12 --threads 1   # the quickstart's own data and budget
+        # (12-19 min of training per run on one thread of the shared 2-core machine at load 7-11)
 
 The default size is small (4 drives of 16 frames rendered at 96x320, 4 epochs) so the whole
 table takes minutes on 2 CPU cores; it shows repeatability and a seed spread at that budget,
