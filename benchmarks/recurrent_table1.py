@@ -258,7 +258,7 @@ def seed_table(per_seed: dict[int, list[dict]]) -> str:
     for key, _ in COLUMNS:
         values = {stem: [next(r["metrics"][key] for r in recs if r["row"] == stem) for recs in per_seed.values()]
                   for stem in stems}
-        spreads[key] = bench.seed_spread(values, "baseline", higher_is_better=key.startswith("a")) \
+        spreads[key] = bench.seed_spread(values, "baseline", higher_is_better=key in ("a1", "a2", "a3")) \
             if "baseline" in stems else None
     verdict_keys = [("rmse", "RMSE"), ("abs_rel", "Abs Rel"), ("a1", "δ<1.25")]
     lines = [f"Mean ± std (sample, n - 1) over training seeds {', '.join(map(str, per_seed))}; verdict against "

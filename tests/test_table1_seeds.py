@@ -28,10 +28,10 @@ def _record(row: str, rmse: float, abs_rel: float, a1: float) -> dict:
 
 
 def test_seed_table_gives_mean_std_and_the_verdict_per_row():
-    per_seed = {  # the recurrent row: RMSE better beyond the spread, abs_rel within it, a1 worse
-        0: [_record("baseline", 4.0, 0.20, 0.70), _record("convgru_weights_mod3", 3.0, 0.19, 0.60)],
-        1: [_record("baseline", 4.2, 0.18, 0.71), _record("convgru_weights_mod3", 3.1, 0.21, 0.61)],
-        2: [_record("baseline", 4.4, 0.22, 0.72), _record("convgru_weights_mod3", 3.2, 0.17, 0.62)],
+    per_seed = {  # the recurrent row: RMSE better beyond the spread, abs_rel worse (higher), a1 worse (lower)
+        0: [_record("baseline", 4.0, 0.20, 0.70), _record("convgru_weights_mod3", 3.0, 0.25, 0.60)],
+        1: [_record("baseline", 4.2, 0.18, 0.71), _record("convgru_weights_mod3", 3.1, 0.26, 0.61)],
+        2: [_record("baseline", 4.4, 0.22, 0.72), _record("convgru_weights_mod3", 3.2, 0.27, 0.62)],
     }
     lines = table1.seed_table(per_seed).splitlines()
     assert "0, 1, 2" in lines[0] and "|Δmean| > std_row + std_baseline" in lines[0]
@@ -40,7 +40,7 @@ def test_seed_table_gives_mean_std_and_the_verdict_per_row():
     cells = [c.strip() for c in row.strip("|").split("|")]
     rmse_std = statistics.stdev([3.0, 3.1, 3.2])
     assert cells[1] == f"{3.1:.3f} ± {rmse_std:.3f}"  # RMSE column: mean ± sample std
-    assert cells[-3:] == [f"{3.1 - 4.2:+.3f} better", f"{0.19 - 0.20:+.3f} within spread",
+    assert cells[-3:] == [f"{3.1 - 4.2:+.3f} better", f"{0.26 - 0.20:+.3f} worse",
                           f"{0.61 - 0.71:+.3f} worse"]
     assert base.rstrip(" |").endswith("- | - | -")
 
