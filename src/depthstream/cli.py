@@ -69,6 +69,8 @@ def _synth_arguments(p: argparse.ArgumentParser) -> None:
                    help="driving: write Cityscapes stereo snippets (leftImg8bit, rightImg8bit, camera, disparity) instead of KITTI raw")
     p.add_argument("--no-velodyne", action="store_true", help="driving: skip the simulated LiDAR scans")
     p.add_argument("--no-gray", action="store_true", help="driving: skip KITTI's grayscale cameras image_00 / image_01")
+    p.add_argument("--speed", type=float, default=None, metavar="M_PER_FRAME",
+                   help="driving: the drive's mean speed in m per frame (default 1.0; lower = a higher frame rate)")
 
 
 def _train_arguments(p: argparse.ArgumentParser) -> None:
@@ -245,12 +247,15 @@ def _synth(args: argparse.Namespace) -> None:
     for name in ("sequences", "frames", "height", "width"):
         if getattr(args, name) <= 0:
             raise ValueError(f"--{name} must be a positive number.")
+    if args.speed is not None and not (args.speed > 0 and args.scene == "driving"):
+        raise ValueError("--speed must be a positive number of metres per frame, for --scene driving.")
     if args.cityscapes and (args.stereo2015 or args.scene != "driving"):
         raise ValueError("--cityscapes writes driving scenes only, and not together with --stereo2015.")
     root = synthesize(
         scene=args.scene, out=args.out, sequences=args.sequences, frames=args.frames,
         height=args.height, width=args.width, seed=args.seed, device=args.device,
         layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=not args.quiet, gray=not args.no_gray,
+        speed=args.speed,
     )
     print(f"wrote {args.scene} dataset to {root}")
     if not args.cityscapes:

@@ -83,6 +83,9 @@ class DrivingScene:
         device: where rendering tensors live (CUDA works when available).
         far: metres ahead of the camera where the world ends (sky beyond).
         far_back: metres behind the camera still present (for :meth:`intersect`).
+        speed: the drive's mean speed in m per frame (a frame-rate change, moving cars
+            included; :func:`~depthstream.data.synth.driving_layout.trajectory`); the
+            default 1.0 is the standard drive.
     """
 
     name = "driving"
@@ -98,7 +101,10 @@ class DrivingScene:
         device: str | torch.device = "cpu",
         far: float = 100.0,
         far_back: float = 50.0,
+        speed: float = 1.0,
     ) -> None:
+        if not speed > 0:
+            raise ValueError(f"the drive's speed must be positive (m per frame), got {speed!r}")
         self.seed = int(seed)
         self.num_frames = int(num_frames)
         self.device = torch.device(device)
@@ -107,11 +113,13 @@ class DrivingScene:
         # one random stream per kind of object and side: each is generated front to back
         # along the street, so a longer sequence only appends to a shorter one's layout
         streams = [np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(12)]
-        self._z, self._x, self._yaw = trajectory(streams[0], self.num_frames)
+        self._z, self._x, self._yaw = trajectory(streams[0], self.num_frames, speed)
         z_min = -self.far_back - 30.0
         z_max = float(self._z[-1]) + self.far + 30.0
         self._static = static_layout(streams, z_min, z_max)
-        self._cars = moving_cars(streams[9], streams[10], z_min, z_max, self.num_frames)
+        self._cars = moving_cars(
+            streams[9], streams[10], z_min, z_max, self.num_frames, speed
+        )
         rng_light = streams[11]
         elevation = rng_light.uniform(0.6, 1.0)
         azimuth = rng_light.uniform(-2.4, 2.4)

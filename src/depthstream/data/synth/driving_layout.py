@@ -134,14 +134,17 @@ class DrivingWorld:
 
 # ---------------------------------------------------------------------- motion
 def trajectory(
-    rng: np.random.Generator, num_frames: int
+    rng: np.random.Generator, num_frames: int, speed: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The camera's drive: ``(z, x, yaw)``, each ``(num_frames,)`` float64; a varying speed
-    along the street (about 1 m per frame) and a smooth weave within the lane."""
-    f = np.arange(num_frames + 1)
+    along the street (``speed`` ± 30 % m per frame, default about 1 m) and a smooth weave
+    within the lane. ``speed`` is a frame-rate change: the same drive sampled ``1 / speed``
+    times as often per metre (the speed's period in frames scales with it; the weave is a
+    function of ``z``), so ``speed=1`` is the default drive bit for bit."""
+    f = np.arange(num_frames + 1) * float(speed)
     period = rng.uniform(30.0, 80.0)
-    speed = 1.0 + 0.3 * np.sin(2 * np.pi * f / period + rng.uniform(0, 2 * np.pi))
-    z = np.concatenate([[0.0], np.cumsum(speed[:-1])])[:num_frames]
+    step = speed * (1.0 + 0.3 * np.sin(2 * np.pi * f / period + rng.uniform(0, 2 * np.pi)))
+    z = np.concatenate([[0.0], np.cumsum(step[:-1])])[:num_frames]
     a1, l1, p1 = rng.uniform(0.25, 0.45), rng.uniform(40.0, 70.0), rng.uniform(0, 2 * np.pi)
     a2, l2, p2 = rng.uniform(0.05, 0.12), rng.uniform(20.0, 35.0), rng.uniform(0, 2 * np.pi)
     x = LANE_X + a1 * np.sin(2 * np.pi * z / l1 + p1) + a2 * np.sin(2 * np.pi * z / l2 + p2)
@@ -290,18 +293,20 @@ def moving_cars(
     z_min: float,
     z_max: float,
     num_frames: int,
+    speed: float = 1.0,
 ) -> list[tuple]:
     """Cars as ``(x, z0, v, boxes, attrs)`` with centre ``z0 + v·frame``: oncoming and ahead
-    in the ego lane (boxes and attributes in the car's frame, :func:`car_boxes`)."""
+    in the ego lane (boxes and attributes in the car's frame, :func:`car_boxes`); their
+    speeds in m per frame are scaled by the drive's ``speed`` (:func:`trajectory`)."""
     cars = []
     z = z_min
-    while z < z_max + 1.6 * num_frames:  # oncoming lane, v < 0: they come from far ahead
+    while z < z_max + 1.6 * speed * num_frames:  # oncoming lane, v < 0: from far ahead
         z += rng_oncoming.uniform(15.0, 60.0)
         cars.append(
             (
                 -LANE_X + rng_oncoming.uniform(-0.2, 0.2),
                 z,
-                -rng_oncoming.uniform(0.8, 1.6),
+                -rng_oncoming.uniform(0.8, 1.6) * speed,
                 *car_boxes(rng_oncoming),
             )
         )
@@ -311,7 +316,7 @@ def moving_cars(
             (
                 LANE_X + rng_ahead.uniform(-0.15, 0.15),
                 z,
-                rng_ahead.uniform(1.35, 1.6),
+                rng_ahead.uniform(1.35, 1.6) * speed,
                 *car_boxes(rng_ahead),
             )
         )

@@ -50,12 +50,18 @@ class SceneModel(Protocol):
 
 
 def build_scene(
-    name: str, seed: int, num_frames: int, device: str | torch.device = "cpu"
+    name: str,
+    seed: int,
+    num_frames: int,
+    device: str | torch.device = "cpu",
+    speed: float | None = None,
 ) -> SceneModel:
-    """Construct the scene ``name`` (one of :data:`SCENES`) for a ``num_frames`` sequence.
+    """Construct the scene ``name`` (one of :data:`SCENES`) for a ``num_frames`` sequence;
+    ``speed`` (driving only) is the drive's mean speed in m per frame (None: the default).
 
     Raises:
-        ValueError: unknown scene name or a non-positive frame count.
+        ValueError: unknown scene name, a non-positive frame count, or ``speed`` for a
+            scene without a drive.
     """
     if name not in SCENES:
         raise ValueError(
@@ -63,4 +69,8 @@ def build_scene(
         )
     if int(num_frames) < 1:
         raise ValueError(f"num_frames must be at least 1, got {num_frames}")
-    return SCENES[name](seed=int(seed), num_frames=int(num_frames), device=device)
+    if speed is None:
+        return SCENES[name](seed=int(seed), num_frames=int(num_frames), device=device)
+    if name != "driving":
+        raise ValueError(f"a drive speed applies to the driving scene only, not to {name!r}")
+    return SCENES[name](seed=int(seed), num_frames=int(num_frames), device=device, speed=float(speed))
