@@ -1,6 +1,7 @@
-"""The driving renderer's ``speed`` option (``depthstream synth --speed``, issue 17): the
-default drive stays the standard one bit for bit, and another speed is the same drive
-sampled at another frame rate (moving cars included)."""
+"""The driving renderer's options of issue 17 (``depthstream synth --speed`` and
+``--lowfreq-texture``): the defaults render the standard street bit for bit, another speed
+is the same drive sampled at another frame rate (moving cars included), and the
+low-frequency texture changes the colours only."""
 
 from __future__ import annotations
 
@@ -32,9 +33,20 @@ def test_default_trajectory_is_the_standard_drive():
 
 def test_default_speed_renders_bit_identical_frames():
     a = render_sequence("driving", 3, 16, 40, seed=4)
-    b = render_sequence("driving", 3, 16, 40, seed=4, speed=1.0)
+    b = render_sequence("driving", 3, 16, 40, seed=4, speed=1.0, lowfreq_texture=0.0)
     for name in ("rgb", "depth", "rgb_right", "depth_right", "poses"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_lowfreq_texture_changes_the_colours_only():
+    a = render_sequence("driving", 2, 32, 80, seed=4)
+    b = render_sequence("driving", 2, 32, 80, seed=4, lowfreq_texture=0.3)
+    assert np.array_equal(a.depth, b.depth) and np.array_equal(a.poses, b.poses)
+    diff = np.abs(a.rgb.astype(np.int16) - b.rgb.astype(np.int16))
+    assert diff.mean() > 3.0  # a visible pattern, not rounding
+    # the pattern is low-frequency: neighbouring pixels change alike
+    change = b.rgb.astype(np.float64).mean(-1) - a.rgb.astype(np.float64).mean(-1)
+    assert np.corrcoef(change[:, :, 1:].ravel(), change[:, :, :-1].ravel())[0, 1] > 0.5
 
 
 def test_half_speed_is_the_drive_at_twice_the_frame_rate():
@@ -60,9 +72,11 @@ def test_half_speed_is_the_drive_at_twice_the_frame_rate():
     [
         ["synth", "--out", "/tmp/x", "--speed", "0"],
         ["synth", "--out", "/tmp/x", "--scene", "endoscopy", "--speed", "0.5"],
+        ["synth", "--out", "/tmp/x", "--lowfreq-texture", "1.5"],
+        ["synth", "--out", "/tmp/x", "--scene", "endoscopy", "--lowfreq-texture", "0.3"],
     ],
 )
-def test_bad_speed_is_one_sentence(argv, capsys):
+def test_bad_driving_option_is_one_sentence(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
-    assert "--speed" in err and len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert argv[-2] in err and len(err.splitlines()) == 1 and "Traceback" not in err, err

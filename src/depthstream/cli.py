@@ -71,6 +71,8 @@ def _synth_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-gray", action="store_true", help="driving: skip KITTI's grayscale cameras image_00 / image_01")
     p.add_argument("--speed", type=float, default=None, metavar="M_PER_FRAME",
                    help="driving: the drive's mean speed in m per frame (default 1.0; lower = a higher frame rate)")
+    p.add_argument("--lowfreq-texture", type=float, default=None, metavar="CONTRAST",
+                   help="driving: multiply every material by a low-frequency (metre-scale) pattern of this contrast (default none)")
 
 
 def _train_arguments(p: argparse.ArgumentParser) -> None:
@@ -249,13 +251,15 @@ def _synth(args: argparse.Namespace) -> None:
             raise ValueError(f"--{name} must be a positive number.")
     if args.speed is not None and not (args.speed > 0 and args.scene == "driving"):
         raise ValueError("--speed must be a positive number of metres per frame, for --scene driving.")
+    if args.lowfreq_texture is not None and not (0 <= args.lowfreq_texture < 1 and args.scene == "driving"):
+        raise ValueError("--lowfreq-texture must be a contrast in [0, 1), for --scene driving.")
     if args.cityscapes and (args.stereo2015 or args.scene != "driving"):
         raise ValueError("--cityscapes writes driving scenes only, and not together with --stereo2015.")
     root = synthesize(
         scene=args.scene, out=args.out, sequences=args.sequences, frames=args.frames,
         height=args.height, width=args.width, seed=args.seed, device=args.device,
         layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=not args.quiet, gray=not args.no_gray,
-        speed=args.speed,
+        speed=args.speed, lowfreq_texture=args.lowfreq_texture,
     )
     print(f"wrote {args.scene} dataset to {root}")
     if not args.cityscapes:

@@ -66,12 +66,13 @@ def synthesize(
     velodyne: bool = True,
     gray: bool = True,
     speed: float | None = None,
+    lowfreq_texture: float | None = None,
 ) -> Path:
     """Render ``sequences`` sequences of ``frames`` frames at ``(height, width)`` and write
     them in ``layout`` (default: ``kitti_raw`` for driving, ``scared`` for endoscopy) under
     ``out``; see the module for the trees and splits. ``gray=False`` skips KITTI's grayscale
-    cameras ``image_00`` / ``image_01`` (12-15 CPU-ms per frame at 192x640). ``speed``
-    (driving only): the drive's mean speed in m per frame (None: the default 1.0).
+    cameras ``image_00`` / ``image_01`` (12-15 CPU-ms per frame at 192x640). ``speed``,
+    ``lowfreq_texture``: driving only, see :func:`~depthstream.data.synth.scenes.build_scene`.
 
     Returns:
         ``out``, the root to point the matching reader (or ``--data.root``) at.
@@ -92,7 +93,8 @@ def synthesize(
         tqdm(sequence_seeds(seed, sequences), desc=f"synth {scene}", disable=not progress)
     ):
         seq = render_sequence(
-            scene, frames, height, width, render_seed, device=device, progress=False, speed=speed
+            scene, frames, height, width, render_seed, device=device, progress=False, speed=speed,
+            lowfreq_texture=lowfreq_texture,
         )
         names.append(
             _write_sequence(out, scene, layout, i, sequences, seq, date_K, velodyne, gray, device)

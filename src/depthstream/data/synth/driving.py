@@ -86,6 +86,9 @@ class DrivingScene:
         speed: the drive's mean speed in m per frame (a frame-rate change, moving cars
             included; :func:`~depthstream.data.synth.driving_layout.trajectory`); the
             default 1.0 is the standard drive.
+        lowfreq_texture: contrast ``c`` of a low-frequency pattern multiplied into every
+            material (``driving_layout._driving_textures``; its own random stream); the
+            default 0 leaves the textures as they are.
     """
 
     name = "driving"
@@ -102,6 +105,7 @@ class DrivingScene:
         far: float = 100.0,
         far_back: float = 50.0,
         speed: float = 1.0,
+        lowfreq_texture: float = 0.0,
     ) -> None:
         if not speed > 0:
             raise ValueError(f"the drive's speed must be positive (m per frame), got {speed!r}")
@@ -131,7 +135,9 @@ class DrivingScene:
             ],
             device=self.device,
         )
-        self.atlas = TextureAtlas(_driving_textures(rng_light), device=self.device)
+        self.atlas = TextureAtlas(
+            _driving_textures(rng_light, lowfreq_texture, (self.seed, 13)), device=self.device
+        )
         self.mat_inv_texel = torch.tensor(
             [1.0 / t for _, t in _MATERIALS.values()], device=self.device
         )

@@ -64,8 +64,14 @@ _CAR_COLOURS = [
 ]
 
 
-def _driving_textures(rng: np.random.Generator) -> list[np.ndarray]:
-    """One ``(S, S, 3)`` albedo texture (``S = TEXTURE_SIZE``) per material of :data:`MATERIALS`, in its order."""
+def _driving_textures(
+    rng: np.random.Generator, lowfreq: float = 0.0, lowfreq_seed: tuple[int, int] = (0, 13)
+) -> list[np.ndarray]:
+    """One ``(S, S, 3)`` albedo texture (``S = TEXTURE_SIZE``) per material of :data:`MATERIALS`,
+    in its order. ``lowfreq > 0`` multiplies each by ``1 + lowfreq · n`` with ``n`` a unit
+    1/f^3.5 noise (features of a quarter to a whole tile, 1-8 m: what survives the mip maps
+    at low resolutions) drawn from ``default_rng(lowfreq_seed)``, so ``rng``'s draws and the
+    default textures are unchanged."""
     s = TEXTURE_SIZE
     tex = {
         "asphalt": with_contrast(photo_texture("gravel", s), 0.45),
@@ -81,6 +87,9 @@ def _driving_textures(rng: np.random.Generator) -> list[np.ndarray]:
         "glass": noise_texture(s, rng, contrast=0.05),
         "rubber": noise_texture(s, rng, contrast=0.05),
     }
+    if lowfreq > 0:
+        extra = np.random.default_rng(list(lowfreq_seed))
+        tex = {k: t * noise_texture(s, extra, contrast=lowfreq, beta=3.5) for k, t in tex.items()}
     # textures carry their material's colour (albedo = texture · per-object tint)
     return [
         tex[name] * np.asarray(colour, dtype=np.float32) for name, (colour, _) in _MATERIALS.items()

@@ -80,6 +80,7 @@ def render_sequence(
     progress: bool = False,
     lighting: bool = True,
     speed: float | None = None,
+    lowfreq_texture: float | None = None,
 ) -> RenderedSequence:
     """Render ``num_frames`` frames of the synthetic ``scene``.
 
@@ -97,7 +98,8 @@ def render_sequence(
             (``torch.set_num_threads`` is set to 1 while rendering and restored after).
         progress: show a progress bar over frames.
         lighting: ``False`` renders albedo (no shading, highlights, haze or vignetting).
-        speed: driving only, the drive's mean speed in m per frame (None: the default 1.0).
+        speed, lowfreq_texture: driving only (None: the defaults), see
+            :func:`~depthstream.data.synth.scenes.build_scene`.
 
     Returns:
         :class:`RenderedSequence`.
@@ -114,7 +116,8 @@ def render_sequence(
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
     if height < 8 or width < 8:
         raise ValueError(f"image size must be at least 8x8, got {height}x{width}")
-    model = build_scene(scene, seed=seed, num_frames=num_frames, device=device, speed=speed)
+    model = build_scene(scene, seed=seed, num_frames=num_frames, device=device, speed=speed,
+                        lowfreq_texture=lowfreq_texture)
     return render_model(model, height, width, lighting=lighting, progress=progress)
 
 

@@ -55,13 +55,16 @@ def build_scene(
     num_frames: int,
     device: str | torch.device = "cpu",
     speed: float | None = None,
+    lowfreq_texture: float | None = None,
 ) -> SceneModel:
-    """Construct the scene ``name`` (one of :data:`SCENES`) for a ``num_frames`` sequence;
-    ``speed`` (driving only) is the drive's mean speed in m per frame (None: the default).
+    """Construct the scene ``name`` (one of :data:`SCENES`) for a ``num_frames`` sequence.
+    Driving only (None: the default): ``speed``, the drive's mean speed in m per frame;
+    ``lowfreq_texture``, the contrast of a low-frequency pattern on every material
+    (:class:`~depthstream.data.synth.driving.DrivingScene`).
 
     Raises:
-        ValueError: unknown scene name, a non-positive frame count, or ``speed`` for a
-            scene without a drive.
+        ValueError: unknown scene name, a non-positive frame count, or a driving option for
+            another scene.
     """
     if name not in SCENES:
         raise ValueError(
@@ -69,8 +72,7 @@ def build_scene(
         )
     if int(num_frames) < 1:
         raise ValueError(f"num_frames must be at least 1, got {num_frames}")
-    if speed is None:
-        return SCENES[name](seed=int(seed), num_frames=int(num_frames), device=device)
-    if name != "driving":
-        raise ValueError(f"a drive speed applies to the driving scene only, not to {name!r}")
-    return SCENES[name](seed=int(seed), num_frames=int(num_frames), device=device, speed=float(speed))
+    options = {k: float(v) for k, v in (("speed", speed), ("lowfreq_texture", lowfreq_texture)) if v is not None}
+    if options and name != "driving":
+        raise ValueError(f"{', '.join(options)} applies to the driving scene only, not to {name!r}")
+    return SCENES[name](seed=int(seed), num_frames=int(num_frames), device=device, **options)
