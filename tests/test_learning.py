@@ -318,3 +318,37 @@ def test_monodepth2_objective_learns_median_scaled_depth():
     constant = constant_abs_rel(batch["depth"], 80.0, median_scaling=True)
     score = abs_rel(out["depth"], batch["depth"], 80.0, median_scaling=True)
     assert score < 0.6 * constant, (score, constant)
+
+
+
+def test_monodepth2_without_automask_finds_the_forward_motion():
+    # torch seed 1 of the test above ends in a lateral + yaw minimum with monodepth2's
+    # auto-mask (docs/monocular.md). With objective.automasking=false
+    # (configs/monodepth2_recipe_nomask.yaml) the same run's pose net finds the true
+    # translation direction within ~50 steps (cosine 1.00 from step 50 to 200); the depth
+    # error of this tiny overfit then lags (~0.95x the constant after 200 steps), so only the
+    # motion is asserted here
+    from depthstream.geometry.pose import relative_pose
+    from depthstream.training.monocular import MonocularObjective
+
+    h, w = DRIVE_HW
+    frames = [1, 2, 3, 4]
+    batch = _monocular_batch("driving", DRIVE_HW, frames)
+    P = torch.from_numpy(render_sequence("driving", max(frames) + 2, h, w, seed=1).poses)
+    true_t = torch.stack(
+        [relative_pose(P[frames], P[[f + o for f in frames]])[:, :3, 3] for o in (-1, 1)]
+    ).float()
+    cfg = load_config(
+        CONFIGS / "monodepth2_driving.yaml",
+        [f"data.height={h}", f"data.width={w}", "objective.automasking=false"],
+    )
+    objective = MonocularObjective(cfg)
+    torch.manual_seed(1)
+    model = SmallDepthNet(1, cfg.model.min_depth, cfg.model.max_depth)
+    objective.pose_net = SmallPoseNet(objective.pose_net.decoder.output_scale)
+    overfit(objective, model, batch, steps=75, lr=1e-3)
+    with torch.no_grad():
+        _, out = objective(model, batch)
+    pred_t = torch.stack([T[:, :3, 3] for T in out["poses"]])  # (context, B, 3), t-1 then t+1
+    cosine = F.cosine_similarity(pred_t, true_t, dim=-1)
+    assert float(cosine.min()) > 0.9, cosine
