@@ -89,12 +89,12 @@ def synthesize(
     names: list[str] = []
     rendered = []
     date_K: list[tuple[str, np.ndarray]] = []
+    driving = {k: v for k, v in (("speed", speed), ("lowfreq_texture", lowfreq_texture)) if v is not None}
     for i, render_seed in enumerate(
         tqdm(sequence_seeds(seed, sequences), desc=f"synth {scene}", disable=not progress)
     ):
         seq = render_sequence(
-            scene, frames, height, width, render_seed, device=device, progress=False, speed=speed,
-            lowfreq_texture=lowfreq_texture,
+            scene, frames, height, width, render_seed, device=device, progress=False, **driving
         )
         names.append(
             _write_sequence(out, scene, layout, i, sequences, seq, date_K, velodyne, gray, device)
