@@ -16,7 +16,7 @@ optim:
   schedule: exponential
   lr_decay: 0.85
 train:
-  epochs: 30
+  epochs: 24
   batch_size: 8
   amp: true
   log_every: 10
