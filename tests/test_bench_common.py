@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from bench_scripts import load_benchmark
 
 
 def _common():
-    spec = importlib.util.spec_from_file_location("bench_common", REPO / "benchmarks" / "_common.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("_common.py")
 
 
 def _tree(root: Path) -> Path:

@@ -364,24 +364,34 @@ def test_monodepth2_loss_prefers_the_true_depth_scale():
 DRIVE_HW = (64, 160)
 
 
+MONODEPTH2_FRAMES = [1, 2, 3, 4]
+
+
+def _overfit_monodepth2(torch_seed: int, steps: int, overrides: list[str] = ()) -> tuple[dict, dict]:
+    """Overfit monodepth2's objective (small depth and pose nets, Adam 1e-3) on four street
+    frames; returns the batch and the objective's outputs after training."""
+    from depthstream.training.monocular import MonocularObjective
+
+    h, w = DRIVE_HW
+    batch = _monocular_batch("driving", DRIVE_HW, MONODEPTH2_FRAMES)
+    cfg = load_config(CONFIGS / "monodepth2_driving.yaml", [f"data.height={h}", f"data.width={w}", *overrides])
+    objective = MonocularObjective(cfg)
+    torch.manual_seed(torch_seed)
+    model = SmallDepthNet(1, cfg.model.min_depth, cfg.model.max_depth)
+    objective.pose_net = SmallPoseNet(objective.pose_net.decoder.output_scale)
+    overfit(objective, model, batch, steps=steps, lr=1e-3)
+    with torch.no_grad():
+        _, out = objective(model, batch)
+    return batch, out
+
+
 def test_monodepth2_objective_learns_median_scaled_depth():
     # monodepth2's objective (configs/monodepth2_driving.yaml) on four street frames: once
     # the pose net finds the forward motion (here after ~125 steps), the median-scaled depth
     # error drops well below the constant's. With the car paint's former 0.03 contrast the
     # same seed-0 run of docs/endoscopy.md stayed above the constant; seed 1 (torch) still
     # ends trapped in a lateral-translation + yaw minimum (issue 17 stays open for it).
-    from depthstream.training.monocular import MonocularObjective
-
-    h, w = DRIVE_HW
-    batch = _monocular_batch("driving", DRIVE_HW, [1, 2, 3, 4])
-    cfg = load_config(CONFIGS / "monodepth2_driving.yaml", [f"data.height={h}", f"data.width={w}"])
-    objective = MonocularObjective(cfg)
-    torch.manual_seed(2)
-    model = SmallDepthNet(1, cfg.model.min_depth, cfg.model.max_depth)
-    objective.pose_net = SmallPoseNet(objective.pose_net.decoder.output_scale)
-    overfit(objective, model, batch, steps=175, lr=1e-3)
-    with torch.no_grad():
-        _, out = objective(model, batch)
+    batch, out = _overfit_monodepth2(torch_seed=2, steps=175)
     constant = constant_abs_rel(batch["depth"], 80.0, median_scaling=True)
     score = abs_rel(out["depth"], batch["depth"], 80.0, median_scaling=True)
     assert score < 0.6 * constant, (score, constant)
@@ -396,26 +406,13 @@ def test_monodepth2_without_automask_finds_the_forward_motion():
     # error of this tiny overfit then lags (~0.95x the constant after 200 steps), so only the
     # motion is asserted here
     from depthstream.geometry.pose import relative_pose
-    from depthstream.training.monocular import MonocularObjective
 
-    h, w = DRIVE_HW
-    frames = [1, 2, 3, 4]
-    batch = _monocular_batch("driving", DRIVE_HW, frames)
-    P = torch.from_numpy(render_sequence("driving", max(frames) + 2, h, w, seed=1).poses)
+    frames = MONODEPTH2_FRAMES
+    P = torch.from_numpy(render_sequence("driving", max(frames) + 2, *DRIVE_HW, seed=1).poses)
     true_t = torch.stack(
         [relative_pose(P[frames], P[[f + o for f in frames]])[:, :3, 3] for o in (-1, 1)]
     ).float()
-    cfg = load_config(
-        CONFIGS / "monodepth2_driving.yaml",
-        [f"data.height={h}", f"data.width={w}", "objective.automasking=false"],
-    )
-    objective = MonocularObjective(cfg)
-    torch.manual_seed(1)
-    model = SmallDepthNet(1, cfg.model.min_depth, cfg.model.max_depth)
-    objective.pose_net = SmallPoseNet(objective.pose_net.decoder.output_scale)
-    overfit(objective, model, batch, steps=75, lr=1e-3)
-    with torch.no_grad():
-        _, out = objective(model, batch)
+    _, out = _overfit_monodepth2(torch_seed=1, steps=75, overrides=["objective.automasking=false"])
     pred_t = torch.stack([T[:, :3, 3] for T in out["poses"]])  # (context, B, 3), t-1 then t+1
     cosine = F.cosine_similarity(pred_t, true_t, dim=-1)
     assert float(cosine.min()) > 0.9, cosine

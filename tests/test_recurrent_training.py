@@ -17,7 +17,6 @@ its first optimisation step; ``on_step`` sees its gradients after every step.
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import io
 import json
 from pathlib import Path
@@ -28,6 +27,7 @@ import torch
 
 import depthstream.models.preload as preload_module
 import depthstream.training.run as run_module
+from bench_scripts import load_benchmark
 from depthstream.config import load_config
 from depthstream.core.checkpoint import load_checkpoint
 from depthstream.data.formats import open_layout
@@ -38,16 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs" / "recurrent"
 ROW = CONFIGS / "convgru_weights_mod3_elu.yaml"
 H, W = 64, 96
-
-
-def _runner_module():
-    spec = importlib.util.spec_from_file_location("recurrent_table1", REPO / "benchmarks" / "recurrent_table1.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-table1 = _runner_module()
+table1 = load_benchmark("recurrent_table1.py")
 
 
 @pytest.fixture(scope="module")

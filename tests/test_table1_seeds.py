@@ -3,23 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import statistics
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from bench_scripts import load_benchmark
 
-
-def _runner_module():
-    spec = importlib.util.spec_from_file_location("recurrent_table1", REPO / "benchmarks" / "recurrent_table1.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-table1 = _runner_module()
+table1 = load_benchmark("recurrent_table1.py")
 
 
 def _record(row: str, rmse: float, abs_rel: float, a1: float) -> dict:
