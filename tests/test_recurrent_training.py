@@ -247,8 +247,9 @@ def test_cli_online_evaluation_scores_every_test_frame_carrying_the_state(data, 
     captured = io.StringIO()
     with contextlib.redirect_stdout(captured):
         code = main(["evaluate", str(checkpoint), "--data", str(data), "--online", "--out", str(out), "--device", "cpu",
-                     # the protocol _manual_online scores: proj_depth GT in (1e-3, 80), Garg crop, depth resized
-                     "--depth-source", "proj_depth", "--gt-mask", "range", "--crop", "garg", "--resize", "depth"])
+                     # Table 1's runner's protocol, which _manual_online scores by hand: proj_depth GT in
+                     # (1e-3, 80), Garg crop, depth resized
+                     *table1.DENSE_GT_PROTOCOL])
     assert code == 0, captured.getvalue()
     reported = json.loads((out / "metrics.json").read_text())["all"]
 
