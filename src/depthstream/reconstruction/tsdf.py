@@ -17,15 +17,16 @@ cubes whose eight corners were all observed are meshed: a voxel behind the surfa
 (``sdf < -trunc``) is never observed, and letting marching cubes see it (e.g. as +1) would
 create a phantom surface one truncation distance behind the real one.
 
-Two volumes share that rule on the same voxel lattice: :class:`TSDFVolume` holds every
-voxel of a box and visits all of them per frame (:func:`projective_tsdf`,
-:func:`running_average`); :class:`SparseTSDFVolume` holds voxel blocks allocated only near
-the observed surfaces (voxel hashing with a sorted block index), visits only the blocks near
-each frame's points with the same rule fused into fewer passes (tested equal to the dense
-box voxel by voxel), and meshes block by block, so its memory and time grow with the
-surface, not with the box. Both are vectorised in PyTorch and run on whatever device the volume
-lives on (CUDA included), in chunks to bound memory. No library does this projective
-fusion in torch (Open3D is not a dependency), hence the hand-written update.
+The rule lives in one place, :func:`fuse_rows` (the tensor path, any device), with its
+compiled CPU mirror :func:`~depthstream.reconstruction.tsdf_kernels.fuse_blocks` (Numba,
+the same float32 operations, tested equal); :func:`fuse_frame` runs one or the other over
+*rows* of voxels, each row a run of voxels ``first + local offsets``. Two volumes use it
+on the same voxel lattice: :class:`TSDFVolume` holds every voxel of a box (a row per
+``(x, y)`` column) and visits all of them per frame; :class:`SparseTSDFVolume` holds voxel
+blocks allocated only near the observed surfaces (voxel hashing with a sorted block index;
+a row per block), visits only the blocks near each frame's points and meshes block by
+block, so its memory and time grow with the surface, not with the box. No library does
+this projective fusion in torch (Open3D is not a dependency), hence the hand-written update.
 """
 
 from __future__ import annotations
@@ -53,32 +54,41 @@ class FrameInputs:
     """One frame checked and moved to the fusion device (see :func:`prepare_frame`).
 
     Attributes:
-        depth: ``(H·W,)`` float32 z-depth, 0 where invalid (``<= 0`` or non-finite).
-        depth_lookup: the same with ``-inf`` where invalid (so ``D - z`` fails any
-            truncation test there).
-        height, width: image size.
+        depth: ``(H, W)`` contiguous float32 z-depth as given (pixels not finite and
+            ``> 0`` are invalid).
         K: ``(3, 3)`` float64 intrinsics.
-        T_cam_world: ``(4, 4)`` float64 world-to-camera transform.
-        color: ``(3, H·W)`` float32 colour planes in ``[0, 255]``, or None.
         T_world_cam: ``(4, 4)`` float64 camera-to-world pose.
+        color: ``(H, W, 3)`` contiguous uint8 colours, or None.
     """
 
     depth: Tensor
-    depth_lookup: Tensor
-    height: int
-    width: int
     K: Tensor
-    T_cam_world: Tensor
-    color: Tensor | None
     T_world_cam: Tensor
+    color: Tensor | None
 
-    def world_to_pixel(self) -> tuple[Tensor, Tensor]:
-        """``(A, c)`` float64, ``(3, 3)`` and ``(3,)``: ``A X + c = (z·u', z·v', z)`` for a
-        world point ``X`` at depth ``z`` projecting to pixel ``(u' - ½, v' - ½)`` (the
-        intrinsics shifted by half a pixel, so ``floor(u')`` is the nearest pixel)."""
+    @property
+    def height(self) -> int:
+        """Image height."""
+        return int(self.depth.shape[0])
+
+    @property
+    def width(self) -> int:
+        """Image width."""
+        return int(self.depth.shape[1])
+
+    def valid(self) -> Tensor:
+        """``(H, W)`` bool: the depth is finite and ``> 0`` (NaN fails both tests)."""
+        return (self.depth > 0) & (self.depth < math.inf)
+
+    def padded_projection(self) -> tuple[Tensor, Tensor]:
+        """``(A, c)`` float64, ``(3, 3)`` and ``(3,)``: ``A X + c = (z·u'', z·v'', z)`` for a
+        world point ``X`` at depth ``z`` projecting to pixel ``(u'' - 1.5, v'' - 1.5)`` (the
+        intrinsics shifted by 1.5 pixels, so ``floor(u'')`` is the nearest pixel of the
+        image padded by one pixel on each side)."""
+        T_cam_world = invert_transform(self.T_world_cam[None])[0]
         K = self.K.clone()
-        K[:2] += 0.5 * K[2:3]  # u' = u + 0.5, v' = v + 0.5
-        return K @ self.T_cam_world[:3, :3], K @ self.T_cam_world[:3, 3]
+        K[:2] += 1.5 * K[2:3]
+        return K @ T_cam_world[:3, :3], K @ T_cam_world[:3, 3]
 
 
 def prepare_frame(
@@ -103,95 +113,137 @@ def prepare_frame(
     if depth.dim() != 2:
         raise ValueError(f"{what}: depth must be (H, W), got {tuple(depth.shape)}")
     h, w = depth.shape
-    depth = depth.to(device, torch.float32).reshape(-1)
-    valid = (depth > 0) & (depth < math.inf)  # finite and > 0 (NaN fails both)
-    lookup = torch.where(valid, depth, -math.inf)
+    depth = depth.to(device, torch.float32).contiguous()
     K = torch.as_tensor(K, device=device).to(torch.float64).reshape(3, 3)
-    T = torch.as_tensor(T_world_cam, device=device).to(torch.float64).reshape(1, 4, 4)
+    T = torch.as_tensor(T_world_cam, device=device).to(torch.float64).reshape(4, 4)
     col = None
     if color is not None:
         color = torch.as_tensor(color, device=device)
         if color.shape != (h, w, 3):
             raise ValueError(f"{what}: color must be ({h}, {w}, 3), got {tuple(color.shape)}")
-        col = colors_to_uint8(color).reshape(-1, 3).T.float()
-    return FrameInputs(
-        torch.where(valid, depth, 0.0), lookup, h, w, K, invert_transform(T)[0], col, T[0]
-    )
+        col = colors_to_uint8(color).contiguous()
+    return FrameInputs(depth, K, T, col)
 
 
-def projective_tsdf(hom: Tensor, frame: FrameInputs, trunc: float) -> tuple[Tensor, Tensor, Tensor]:
-    """Projective truncated signed distance of voxels (the module docstring's rule).
+def padded_tables(frame: FrameInputs) -> tuple[Tensor, Tensor | None]:
+    """The frame padded by one pixel of "no depth" on every side, for :func:`fuse_rows`:
+    ``((H+2)·(W+2),)`` float32 depth with ``-inf`` where there is none (so ``D - z`` fails
+    any truncation test there and no bounds mask is needed) and ``(3, (H+2)·(W+2))``
+    float32 colour planes (or None)."""
+    h, w = frame.height, frame.width
+    dev = frame.depth.device
+    lookup = torch.full((h + 2, w + 2), -math.inf, device=dev)
+    lookup[1:-1, 1:-1] = torch.where(frame.valid(), frame.depth, -math.inf)
+    colors = None
+    if frame.color is not None:
+        colors = torch.zeros((3, h + 2, w + 2), device=dev)
+        colors[:, 1:-1, 1:-1] = frame.color.permute(2, 0, 1)
+        colors = colors.view(3, -1)
+    return lookup.view(-1), colors
 
-    A voxel projects to its nearest pixel (``floor(u + 0.5)``, ``floor(v + 0.5)``), reads
-    its depth ``D`` and has ``sdf = D - z``; it is observed where it is in front of the
-    camera, inside the image, ``D`` is valid and ``sdf >= -trunc``.
+
+def fuse_rows(
+    store: Tensor, rows: Tensor, hc: Tensor, local: Tensor, tables, inv_t: float, weight: float
+) -> None:
+    """The fusion rule (the module docstring's) on the voxels of rows ``rows`` ``(M,)`` of
+    ``store`` ``(R, 5, n)`` (tsdf, weight, R, G, B), in place: one gather, a few in-place
+    passes over ``(M, n)`` voxels and one write.
 
     Args:
-        hom: ``(3, ...)`` float32 ``(z·u', z·v', z)`` of voxel centres
-            (:meth:`FrameInputs.world_to_pixel`).
-        frame: the frame (:func:`prepare_frame`).
-        trunc: truncation distance.
-
-    Returns:
-        ``(obs, ok, pixel)``: ``(...)`` observation ``min(1, sdf / trunc)`` (clamped below
-        at -2 where not observed), bool mask of observed voxels and int32 flat pixel
-        index (clamped into the image).
+        store: float32 voxel storage.
+        rows: int64 rows to update.
+        hc: ``(3, M)`` float32 ``(z·u'', z·v'', z)`` of each row's first voxel
+            (:meth:`FrameInputs.padded_projection`).
+        local: ``(3, n)`` float32 offsets of a row's voxels in that space.
+        tables: :func:`padded_tables`' ``(lookup, colors)`` of the frame ``(H, W)`` and
+            ``(W, H)``; the padded image's last column and row are ``W + 1``, ``H + 1``.
+        inv_t: ``1 / trunc``; weight: the observation's weight.
     """
+    (lookup, colors), (w, h) = tables
+    m, n = rows.numel(), local.shape[1]
+    hom = hc[:, :, None] + local[:, None, :]  # (3, M, n)
     z = hom[2]
-    inv_z = z.clamp(min=1e-7).reciprocal_()
-    u, v = hom[0] * inv_z, hom[1] * inv_z  # u' = u + 0.5 (shifted intrinsics)
-    # u' in [0, W) <=> clamping it to [0, the float below W] leaves it unchanged; the
-    # clamped value is >= 0, so truncating it is the floor (the nearest pixel)
-    uc = u.clamp(0.0, _float_below(frame.width, u.dtype))
-    vc = v.clamp(0.0, _float_below(frame.height, v.dtype))
-    ok = (uc == u) & (vc == v) & (z > 0)
-    pixel = vc.to(torch.int32).mul_(frame.width).add_(uc.to(torch.int32))
-    sdf = frame.depth_lookup.index_select(0, pixel.reshape(-1)).reshape(z.shape).sub_(z)
-    ok &= sdf >= -trunc  # also False where the depth is invalid (-inf)
-    return sdf.mul_(1.0 / trunc).clamp_(-2.0, 1.0), ok, pixel
-
-
-def _float_below(x: int, dtype: torch.dtype) -> float:
-    """The largest value of ``dtype`` below ``x``."""
-    t = torch.tensor(float(x), dtype=dtype)
-    return float(torch.nextafter(t, torch.zeros_like(t)))
-
-
-def running_average(
-    tsdf: Tensor,
-    weight_sum: Tensor,
-    color: Tensor | None,
-    obs: Tensor,
-    ok: Tensor,
-    pixel: Tensor,
-    frame_color: Tensor | None,
-    weight: float,
-) -> tuple[Tensor, Tensor, Tensor | None]:
-    """Curless & Levoy's update where ``ok``: ``W' = W + w``,
-    ``tsdf ← tsdf + (obs - tsdf) · w / W'`` (= ``(W·tsdf + w·obs) / W'``), colour alike;
-    elsewhere the values are kept.
-
-    Args:
-        tsdf, weight_sum: ``(...)`` current values.
-        color: ``(3, ...)`` current colours, or None to skip colour.
-        obs, ok, pixel: :func:`projective_tsdf`'s outputs.
-        frame_color: ``(3, H·W)`` frame colours (or None).
-        weight: the observation's weight.
-
-    Returns:
-        ``(tsdf, weight_sum, color)``, new tensors of the input shapes.
-    """
-    w_obs = ok.to(tsdf.dtype)
+    behind = float((hc[2] + local[2].min()).min()) <= 0  # some voxel not in front
+    uv = hom[:2].div_(z)
+    uv[0].clamp_(0.0, w + 1.0)  # u'', v'' clamped to the padding
+    uv[1].clamp_(0.0, h + 1.0)
+    if behind:
+        uv.masked_fill_((z <= 0)[None], 0.0)  # reads the padding
+    pix = uv.to(torch.int32)  # floor (all >= 0): the nearest padded pixel
+    pix = torch.add(pix[0], pix[1], alpha=w + 2).view(-1)
+    sdf = lookup.index_select(0, pix).view(m, n).sub_(z).mul_(inv_t)  # (D - z) / trunc
+    w_obs = torch.ge(sdf, -1.0, out=torch.empty_like(sdf))  # 1 where observed
     if weight != 1.0:
         w_obs.mul_(weight)
-    w_new = weight_sum + w_obs
+    obs = sdf.clamp_(-2.0, 1.0)
+    blocks = store.index_select(0, rows)  # (M, 5, n)
+    w_new = blocks[:, 1].add_(w_obs)
     gain = w_obs.div_(w_new.clamp(min=1e-30))  # w / W' where observed, else 0
-    t_new = torch.addcmul(tsdf, obs.sub_(tsdf), gain)
-    c_new = None
-    if color is not None and frame_color is not None:
-        c_obs = frame_color.index_select(1, pixel.reshape(-1)).reshape(color.shape)
-        c_new = torch.addcmul(color, c_obs.sub_(color), gain)
-    return t_new, w_new, c_new
+    blocks[:, 0].lerp_(obs, gain)  # tsdf + (obs - tsdf) · w / W'
+    if colors is not None:
+        c_obs = colors.index_select(1, pix).view(3, m, n).permute(1, 0, 2)
+        blocks[:, 2:].lerp_(c_obs, gain[:, None])
+    # written as 16-byte elements: the scatter costs per element, not per byte
+    wide = torch.complex128 if n % 4 == 0 else torch.float32
+    store.view(wide)[rows] = blocks.view(wide)
+
+
+@dataclass
+class VoxelRows:
+    """Rows of voxels to fuse (see :func:`fuse_frame`): row ``j`` is row ``rows[j]`` of
+    ``store`` ``(R, 5, n)`` and its voxels are at
+    ``origin + coords[j] · step + offsets · voxel_size``.
+
+    Attributes:
+        store: ``(R, 5, n)`` float32 storage (tsdf, weight, R, G, B).
+        rows: ``(M,)`` int64 rows of ``store``.
+        coords: ``(M, 3)`` int64 lattice coordinates of the rows' first voxels, in ``step``s.
+        step: world length of a unit of ``coords``.
+        origin: ``(3,)`` world position of coordinate 0 (the centre of voxel ``(0, 0, 0)``).
+        offsets: ``(n, 3)`` int64 voxel offsets of a row's voxels.
+    """
+
+    store: Tensor
+    rows: Tensor
+    coords: Tensor
+    step: float
+    origin: Tensor
+    offsets: Tensor
+
+
+def fuse_frame(
+    vox: VoxelRows, frame: FrameInputs, voxel_size: float, trunc: float, weight: float,
+    chunk: int, compiled: bool,
+) -> None:  # fmt: skip
+    """Fuse one frame into the rows ``vox`` (Curless & Levoy's running average, the module
+    docstring's rule): with the compiled loop
+    (:func:`~depthstream.reconstruction.tsdf_kernels.fuse_blocks`) where ``compiled`` (a CPU
+    volume with Numba), else :func:`fuse_rows` ``chunk`` rows at a time."""
+    A, c = frame.padded_projection()
+    local = (A * voxel_size).float() @ vox.offsets.T.float()  # (3, n)
+    origin = vox.origin.double()
+    if compiled:
+        rgb = frame.color if frame.color is not None else torch.zeros((0, 0, 3), dtype=torch.uint8)
+        tsdf_kernels.fuse_blocks(
+            vox.store.numpy(), vox.rows.numpy(), vox.coords.numpy(), vox.step, origin.numpy(),
+            A.numpy(), c.numpy(), local.numpy(), frame.depth.numpy(), rgb.numpy(),
+            1.0 / trunc, weight,
+        )  # fmt: skip
+        return
+    tables = (padded_tables(frame), (frame.width, frame.height))
+    for start in range(0, vox.rows.numel(), chunk):
+        rows = vox.rows[start : start + chunk]
+        corner = origin + vox.coords[start : start + chunk].double() * vox.step
+        hc = torch.addmm(c[None], corner, A.T).float().T.contiguous()  # (3, M)
+        fuse_rows(vox.store, rows, hc, local, tables, 1.0 / trunc, weight)
+
+
+def use_compiled(kernel: str, device: torch.device, what: str) -> bool:
+    """Whether a volume on ``device`` fuses with the compiled CPU loops: ``kernel`` is
+    ``"auto"`` (yes on CPU where Numba is installed) or ``"torch"`` (never)."""
+    if kernel not in ("auto", "torch"):
+        raise ValueError(f"{what}: kernel must be auto or torch, got {kernel!r}")
+    return kernel == "auto" and device.type == "cpu" and tsdf_kernels.fuse_blocks is not None
 
 
 class TSDFVolume:
@@ -199,7 +251,8 @@ class TSDFVolume:
 
     The centre of voxel ``(i, j, k)`` is at ``origin + (i, j, k) · voxel_size`` in world
     coordinates (so a marching-cubes vertex at index coordinates ``c`` is at
-    ``origin + c · voxel_size``).
+    ``origin + c · voxel_size``). Every frame updates every voxel of the box with
+    :func:`fuse_frame`, a row per ``(i, j)`` column of voxels.
 
     Args:
         origin: ``(3,)`` world position of the centre of voxel ``(0, 0, 0)``.
@@ -207,7 +260,14 @@ class TSDFVolume:
         dims: ``(X, Y, Z)`` number of voxels along each world axis.
         trunc: truncation distance; default ``4 · voxel_size``.
         device: where the grid (and the fusion) lives.
-        chunk: voxels processed at once in :meth:`integrate`.
+        chunk: voxels processed at once in :meth:`integrate` by the tensor path.
+        kernel: ``"auto"``: on CPU, fuse with the compiled loop of
+            :mod:`~depthstream.reconstruction.tsdf_kernels` where Numba is installed (the
+            same float32 operations, tested equal); ``"torch"``: always the tensor path.
+
+    Attributes:
+        tsdf, weight: ``(X, Y, Z)`` float32; color: ``(X, Y, Z, 3)`` float32 in
+            ``[0, 255]`` (views of one ``(X·Y, 5, Z)`` storage).
     """
 
     def __init__(
@@ -218,6 +278,7 @@ class TSDFVolume:
         trunc: float | None = None,
         device: torch.device | str | None = None,
         chunk: int = 1 << 21,
+        kernel: str = "auto",
     ) -> None:
         if voxel_size <= 0:
             raise ValueError(f"TSDFVolume: voxel_size must be > 0, got {voxel_size}")
@@ -232,9 +293,22 @@ class TSDFVolume:
         if self.trunc <= 0:
             raise ValueError(f"TSDFVolume: trunc must be > 0, got {trunc}")
         self.chunk = int(chunk)
-        self.tsdf = torch.ones(dims, dtype=torch.float32, device=self.device)
-        self.weight = torch.zeros(dims, dtype=torch.float32, device=self.device)
-        self.color = torch.zeros((*dims, 3), dtype=torch.float32, device=self.device)
+        self._compiled = use_compiled(kernel, self.device, "TSDFVolume")
+        nx, ny, nz = dims
+        dev = self.device
+        self._store = torch.zeros((nx * ny, 5, nz), dtype=torch.float32, device=dev)
+        self._store[:, 0] = 1.0
+        self.tsdf = self._store[:, 0].view(dims)
+        self.weight = self._store[:, 1].view(dims)
+        self.color = self._store[:, 2:].permute(0, 2, 1).view(*dims, 3)
+        ij = torch.stack(torch.meshgrid(torch.arange(nx), torch.arange(ny), indexing="ij"), -1)
+        coords = torch.cat([ij.reshape(-1, 2), torch.zeros((nx * ny, 1), dtype=torch.int64)], 1)
+        offsets = torch.zeros((nz, 3), dtype=torch.int64)
+        offsets[:, 2] = torch.arange(nz)
+        rows = torch.arange(nx * ny)
+        self._rows = VoxelRows(
+            self._store, rows.to(dev), coords.to(dev), self.voxel_size, self.origin, offsets.to(dev)
+        )
 
     @classmethod
     def from_bounds(
@@ -291,29 +365,8 @@ class TSDFVolume:
             weight: weight of this observation.
         """
         frame = prepare_frame(depth, K, T_world_cam, color, self.device, "TSDFVolume.integrate")
-        A, c = (m.float() for m in frame.world_to_pixel())
-        tsdf, wvol, cvol = self.tsdf.view(-1), self.weight.view(-1), self.color.view(-1, 3)
-        n_vox = tsdf.numel()
-        for start in range(0, n_vox, self.chunk):
-            stop = min(start + self.chunk, n_vox)
-            centres = self.voxel_centers(torch.arange(start, stop, device=self.device))
-            hom = torch.addmm(c[:, None], A, centres.T)  # (3, N)
-            obs, ok, pixel = projective_tsdf(hom, frame, self.trunc)
-            if not bool(ok.any()):
-                continue
-            t, w, col = running_average(
-                tsdf[start:stop],
-                wvol[start:stop],
-                cvol[start:stop].T if frame.color is not None else None,
-                obs,
-                ok,
-                pixel,
-                frame.color,
-                weight,
-            )
-            tsdf[start:stop], wvol[start:stop] = t, w
-            if col is not None:
-                cvol[start:stop] = col.T
+        chunk = max(1, self.chunk // self.dims[2])  # rows of Z voxels
+        fuse_frame(self._rows, frame, self.voxel_size, self.trunc, weight, chunk, self._compiled)
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fused surface: marching cubes at level 0 over the fully observed cubes
@@ -385,11 +438,11 @@ class SparseTSDFVolume:
     1. back-projects its valid pixels (every ``alloc_stride``-th; 1 = all) and allocates
        every block holding a voxel within ``trunc`` of one of those points (per axis, so
        the ``± trunc`` box around each point), found in a sorted key index;
-    2. fuses the frame into all voxels of exactly those blocks with the rule of
-       :class:`TSDFVolume` (:func:`projective_tsdf`, :func:`running_average`), fused into
-       one gather, a few in-place passes and one write per block over
-       ``(blocks, block_size³)`` voxels, against the frame padded with a pixel of
-       "no depth" (so no bounds masks).
+    2. fuses the frame into all voxels of exactly those blocks with :func:`fuse_frame`,
+       the rule of :class:`TSDFVolume` (a row per block).
+
+    On CPU with Numba both steps run as compiled loops over the pixels and the blocks'
+    voxels (:mod:`~depthstream.reconstruction.tsdf_kernels`); elsewhere as tensor ops.
 
     Memory is ``20 bytes`` per allocated voxel (tsdf, weight, RGB as float32) and grows
     with the observed surface, not with the scene's bounding box. Unlike the dense box, a
@@ -439,8 +492,6 @@ class SparseTSDFVolume:
             )
         if int(alloc_stride) != alloc_stride or alloc_stride < 1:
             raise ValueError(f"SparseTSDFVolume: alloc_stride must be >= 1, got {alloc_stride}")
-        if kernel not in ("auto", "torch"):
-            raise ValueError(f"SparseTSDFVolume: kernel must be auto or torch, got {kernel!r}")
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.voxel_size = float(voxel_size)
         self.trunc = float(trunc) if trunc is not None else 4.0 * self.voxel_size
@@ -450,9 +501,10 @@ class SparseTSDFVolume:
         self.block_size = int(block_size)
         self.alloc_stride = int(alloc_stride)
         self.chunk = int(chunk)
-        # the compiled CPU loop (tsdf_kernels) where Numba is installed, else the tensor path
-        cpu = self.device.type == "cpu"
-        self._kernel = tsdf_kernels.fuse_blocks if kernel == "auto" and cpu else None
+        # the compiled CPU loops (tsdf_kernels) where Numba is installed, else the tensor path
+        compiled = use_compiled(kernel, self.device, "SparseTSDFVolume")
+        self._kernel = tsdf_kernels.fuse_blocks if compiled else None
+        self._scratch = np.zeros((0, 3), np.float32)  # the compiled block search's boxes
         n = self.block_size**3
         dev = self.device
         self.block_coords = torch.zeros((0, 3), dtype=torch.int64, device=dev)
@@ -526,6 +578,8 @@ class SparseTSDFVolume:
         """Slots (rows of :attr:`tsdf`, :attr:`weight`, columns of :attr:`color`) of the
         blocks ``coords`` ``(M, 3)`` (unique), allocating the missing ones (tsdf 1, weight
         0, colour 0); the slots come in the order of ``coords``."""
+        if self._kernel is not None:
+            return self._allocate_compiled(coords)
         slots = self._find(coords)
         missing = slots < 0
         n_new = int(missing.sum())
@@ -537,6 +591,26 @@ class SparseTSDFVolume:
             self._keys, order = torch.sort(torch.cat([self._keys, block_keys(coords[missing])]))
             self._slots = torch.cat([self._slots, new_slots])[order]
         return slots
+
+    def _allocate_compiled(self, coords: Tensor) -> Tensor:
+        """:meth:`allocate` with the compiled binary search and merge of
+        :mod:`~depthstream.reconstruction.tsdf_kernels` (the same index, tested equal)."""
+        keys = block_keys(coords.numpy())
+        slots = tsdf_kernels.find_keys(self._keys.numpy(), self._slots.numpy(), keys)
+        missing = slots < 0
+        n_new = int(missing.sum())
+        if n_new:
+            new_slots = np.arange(self.num_blocks, self.num_blocks + n_new)
+            slots[missing] = new_slots
+            self._grow(n_new)
+            self.block_coords = torch.cat([self.block_coords, coords[torch.from_numpy(missing)]])
+            new_keys = keys[missing]
+            order = np.argsort(new_keys)
+            index, rows = tsdf_kernels.merge_keys(
+                self._keys.numpy(), self._slots.numpy(), new_keys[order], new_slots[order]
+            )
+            self._keys, self._slots = torch.from_numpy(index), torch.from_numpy(rows)
+        return torch.from_numpy(slots)
 
     def _grow(self, n_new: int) -> None:
         """Append ``n_new`` empty blocks to the storage (capacity doubles, amortised O(1))."""
@@ -601,14 +675,17 @@ class SparseTSDFVolume:
             depth, K, T_world_cam, color, self.device, "SparseTSDFVolume.integrate"
         )
         r, b = self.trunc / self.voxel_size, self.block_size
-        if 0.5 <= r <= b / 2:  # a point's box then spans one or two blocks per axis
-            qb = self._lattice_points(frame, self.voxel_size * b)
-            coords = self._blocks_near_bitmap(qb)
-        else:
+        if not 0.5 <= r <= b / 2:  # else a point's box spans one or two blocks per axis
             coords = self._blocks_near_grid(self._lattice_points(frame, self.voxel_size))
+        elif self._kernel is not None:  # one compiled pass over the pixels
+            coords = self._frame_blocks_compiled(frame)
+        else:
+            coords = self._blocks_near_bitmap(self._lattice_points(frame, self.voxel_size * b))
         if coords.shape[0] == 0:
             return
-        self._fuse_blocks(self.allocate(coords), frame, weight)
+        slots = self.allocate(coords)  # (may grow the storage)
+        vox = VoxelRows(self._store, slots, coords, self.voxel_size * b, self.origin, self._local)
+        fuse_frame(vox, frame, self.voxel_size, self.trunc, weight, self.chunk, self._kernel is not None)
 
     def _lattice_points(self, frame: FrameInputs, unit: float) -> Tensor:
         """``(3, P)`` float32 back-projections of the frame's valid pixels (every
@@ -617,10 +694,11 @@ class SparseTSDFVolume:
         :func:`~depthstream.reconstruction.pointcloud.depth_to_points`, laid out by axis,
         computed as ``d · (R' K⁻¹ (u, v, 1)) + t'`` with the pixel grid cached."""
         h, w, s = frame.height, frame.width, self.alloc_stride
-        d = frame.depth.view(h, w)[::s, ::s].reshape(-1)
+        d = frame.depth[::s, ::s].reshape(-1)
         rays = self._pixel_rays(frame.K, h, w)  # (3, P) K⁻¹ (u, v, 1) of the strided pixels
-        if not float(d.min()) > 0:  # (d is 0 where invalid)
-            idx = torch.nonzero(d > 0).squeeze(1)
+        valid = frame.valid()[::s, ::s].reshape(-1)
+        if not bool(valid.all()):
+            idx = torch.nonzero(valid).squeeze(1)
             d, rays = d.index_select(0, idx), rays.index_select(1, idx)
         T = frame.T_world_cam / unit
         t = T[:3, 3] - self.origin / unit
@@ -657,6 +735,9 @@ class SparseTSDFVolume:
         r, b = self.trunc / self.voxel_size, float(self.block_size)
         if qb.shape[1] == 0:
             return torch.zeros((0, 3), dtype=torch.int64, device=self.device)
+        if self._kernel is not None:  # the compiled marking (same float32 tests)
+            qb = qb.float().contiguous().numpy()
+            return self._boxes_compiled(tsdf_kernels.point_block_bounds, qb.shape[1], qb)
         mn, dims, marks = self._bitmap_marks(qb, (r + b - 1) / b, r / b)
         g = marks.view(2, 2, 2, *dims)
         for axis in range(3):  # dilate along x, then y, then z: (2,)^k + box → (2,)^(k-1) + box
@@ -697,79 +778,36 @@ class SparseTSDFVolume:
         marks.index_fill_(0, idx.to(torch.int64), True)
         return mn, dims, marks
 
-    def _fuse_blocks(self, slots: Tensor, frame: FrameInputs, weight: float) -> None:
-        """Update every voxel of the blocks ``slots`` ``(M,)`` with one frame, ``chunk``
-        blocks at a time: the rule of :func:`projective_tsdf` and :func:`running_average`
-        (equal to them, tested) fused into one pass of in-place ops over
-        ``(blocks, block_size³)`` voxels (:meth:`_fuse_chunk`)."""
-        h, w = frame.height, frame.width
-        inv_t = 1.0 / self.trunc
-        # the frame padded by one pixel of "no depth" (pixel index p + (1, 1)), so a voxel
-        # projecting outside the image reads -inf and no bounds mask is needed
-        lookup = torch.full((h + 2, w + 2), -math.inf, device=self.device)
-        lookup[1:-1, 1:-1] = frame.depth_lookup.view(h, w)
-        colors = None
-        if frame.color is not None:
-            colors = torch.zeros((3, h + 2, w + 2), device=self.device)
-            colors[:, 1:-1, 1:-1] = frame.color.view(3, h, w)
-            colors = colors.view(3, -1)
-        # (z·u'', z·v'', z) with u'' = u + 1.5: floor(u'') is the padded nearest pixel
-        Kp = frame.K.clone()
-        Kp[:2] += 1.5 * Kp[2:3]
-        A = Kp @ frame.T_cam_world[:3, :3]
-        c = Kp @ frame.T_cam_world[:3, 3]
-        local = (A * self.voxel_size).float() @ self._local.T.float()  # (3, n)
-        tables = (lookup.view(-1), colors, local, (w + 1.0, h + 1.0), inv_t)
-        if self._kernel is not None:
-            corner = self.origin + self.block_coords[slots].double() * (
-                self.block_size * self.voxel_size
-            )
-            hc = torch.addmm(c[None], corner, A.T).float().T.contiguous()  # (3, M)
-            no_color = np.zeros((0, 0), np.float32)
-            self._kernel(
-                self._store.numpy(), slots.numpy(), hc.numpy(), local.numpy(),
-                lookup.view(-1).numpy(), no_color if colors is None else colors.numpy(),
-                w + 2, w + 1.0, h + 1.0, inv_t, weight,
-            )  # fmt: skip
-            return
-        for start in range(0, slots.numel(), self.chunk):
-            sl = slots[start : start + self.chunk]
-            corner = self.origin + self.block_coords[sl].double() * (
-                self.block_size * self.voxel_size
-            )
-            hc = torch.addmm(c[None], corner, A.T).float().T.contiguous()  # (3, M)
-            self._fuse_chunk(sl, hc, tables, w + 2, weight)
+    def _frame_blocks_compiled(self, frame: FrameInputs) -> Tensor:
+        """:meth:`_blocks_near_bitmap` of the frame's back-projected points
+        (:meth:`_lattice_points` in block units) in one compiled pass over the pixels."""
+        unit = self.voxel_size * self.block_size
+        T = frame.T_world_cam / unit
+        M = T[:3, :3].float().numpy()
+        t = (T[:3, 3] - self.origin / unit).float().numpy()
+        h, w, s = frame.height, frame.width, self.alloc_stride
+        n_max = -(-h // s) * -(-w // s)
+        args = (frame.depth.numpy(), s, torch.linalg.inv(frame.K).numpy(), M, t)
+        return self._boxes_compiled(tsdf_kernels.pixel_block_bounds, n_max, *args)
 
-    def _fuse_chunk(self, sl: Tensor, hc: Tensor, tables, wp: int, weight: float) -> None:
-        """One chunk of :meth:`_fuse_blocks`: blocks ``sl`` ``(M,)`` whose first voxel is at
-        ``hc`` ``(3, M)`` = ``(z·u'', z·v'', z)``."""
-        lookup, colors, local, (u_max, v_max), inv_t = tables
-        m, n = sl.numel(), local.shape[1]
-        hom = hc[:, :, None] + local[:, None, :]  # (3, M, n)
-        z = hom[2]
-        behind = float((hc[2] + local[2].min()).min()) <= 0  # some voxel not in front
-        uv = hom[:2].div_(z)
-        uv[0].clamp_(0.0, u_max)  # u'', v'' clamped to the padding
-        uv[1].clamp_(0.0, v_max)
-        if behind:
-            uv.masked_fill_((z <= 0)[None], 0.0)  # reads the padding
-        pix = uv.to(torch.int32)  # floor (all >= 0)
-        pix = torch.add(pix[0], pix[1], alpha=wp).view(-1)
-        sdf = lookup.index_select(0, pix).view(m, n).sub_(z).mul_(inv_t)  # (D - z) / trunc
-        w_obs = torch.ge(sdf, -1.0, out=torch.empty_like(sdf))  # 1 where observed
-        if weight != 1.0:
-            w_obs.mul_(weight)
-        obs = sdf.clamp_(-2.0, 1.0)
-        blocks = self._store.index_select(0, sl)  # (M, 5, n): tsdf, weight, RGB
-        w_new = blocks[:, 1].add_(w_obs)
-        gain = w_obs.div_(w_new.clamp(min=1e-30))  # w / W' where observed, else 0
-        blocks[:, 0].lerp_(obs, gain)  # tsdf + (obs - tsdf) · w / W'
-        if colors is not None:
-            c_obs = colors.index_select(1, pix).view(3, m, n).permute(1, 0, 2)
-            blocks[:, 2:].lerp_(c_obs, gain[:, None])
-        # written as 16-byte elements: the scatter costs per element, not per byte
-        wide = torch.complex128 if blocks.shape[-1] % 4 == 0 else torch.float32
-        self._store.view(wide)[sl] = blocks.view(wide)
+    def _boxes_compiled(self, bounds_fn, n_max: int, *args) -> Tensor:
+        """The blocks of the points' boxes found by ``bounds_fn``
+        (:func:`~depthstream.reconstruction.tsdf_kernels.pixel_block_bounds` or
+        ``point_block_bounds`` on ``args``, at most ``n_max`` points), read back by
+        :func:`~depthstream.reconstruction.tsdf_kernels.boxes_to_blocks`: ``(B, 3)`` int64
+        in key order."""
+        r, b = self.trunc / self.voxel_size, float(self.block_size)
+        a, c = np.float32((r + b - 1) / b), np.float32(r / b)  # the tensor path's offsets
+        if self._scratch.shape[0] < 2 * n_max:
+            self._scratch = np.empty((2 * n_max, 3), np.float32)
+        lo, hi = self._scratch[:n_max], self._scratch[n_max : 2 * n_max]
+        bounds = np.array([np.inf] * 3 + [-np.inf] * 3)
+        n = bounds_fn(*args, a, c, lo, hi, bounds)
+        if n == 0:
+            return torch.zeros((0, 3), dtype=torch.int64, device=self.device)
+        mn, mx = bounds[:3].tolist(), bounds[3:].tolist()
+        dims = np.array(_box_dims(mn, mx), np.int64)
+        return torch.from_numpy(tsdf_kernels.boxes_to_blocks(lo, hi, n, np.array(mn, np.int64), dims))
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fused surface, meshed block by block with a 1-voxel overlap.

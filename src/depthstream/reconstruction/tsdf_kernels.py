@@ -1,12 +1,24 @@
-"""Compiled CPU kernel of :class:`~depthstream.reconstruction.tsdf.SparseTSDFVolume`'s fusion.
+"""Compiled CPU kernels of the TSDF fusion (:mod:`~depthstream.reconstruction.tsdf`).
 
-Eager PyTorch fuses a frame into its blocks in about 25 passes over their voxels (project,
-clamp, look up, test, average, each a full tensor); this kernel makes one loop over them
-with Numba (no-python mode, one thread, no fast-math; the first call compiles it, ~1 s, or
-loads it from Numba's on-disk cache, ~0.4 s), doing the very same float32 operations in the same order as the
-tensor path (``SparseTSDFVolume._fuse_chunk``), and touching the storage only where a voxel
-is observed. It is used on CPU where Numba is
-installed; the tensor path stays the reference (and the CUDA path), and the two are tested
+Eager PyTorch fuses a frame in some forty tensor operations (back-project, bound, mark,
+dilate, look up, then project, clamp, look up, test, average, each a full tensor); on CPU
+these kernels do the whole frame in three compiled loops with Numba (no-python mode, one
+thread, no fast-math; the first call compiles them, ~3 s, or loads them from Numba's
+on-disk cache, ~0.5 s):
+
+* :func:`pixel_block_bounds` back-projects every ``stride``-th valid pixel into block
+  units and writes the first and last block of each point's ``± trunc`` box (one pass over
+  the pixels, no ``(N, 3)`` tensors; :func:`point_block_bounds` does the same for given
+  points), and :func:`boxes_to_blocks` marks those boxes in a bitmap over the frame's box
+  of blocks and reads the marked blocks back in key order;
+* :func:`find_keys` / :func:`merge_keys` look blocks up in, and insert them into, the
+  sorted block-key index (binary search, one merge);
+* :func:`fuse_blocks` fuses the frame into every voxel of its blocks reading the depth and
+  colour images directly (no padded copies), with the very same float32 operations in the
+  same order as the tensor path (:func:`~depthstream.reconstruction.tsdf.fuse_rows`),
+  touching the storage only where a voxel is observed.
+
+The tensor path stays the reference (and the CUDA / no-Numba path); the two are tested
 equal voxel by voxel.
 """
 
@@ -20,50 +32,172 @@ except ImportError:  # pragma: no cover - exercised only without numba
     njit = None
 
 
-def _fuse_blocks_py(
-    store: np.ndarray,
-    slots: np.ndarray,
-    hc: np.ndarray,
-    local: np.ndarray,
-    lookup: np.ndarray,
-    colors: np.ndarray,
-    wp: int,
-    u_max: float,
-    v_max: float,
-    inv_t: float,
-    weight: float,
-) -> None:
-    """Fuse one frame into the blocks ``slots`` ``(M,)`` of ``store`` ``(cap, 5, n)``
-    (tsdf, weight, R, G, B), in place.
+def _write_box(q0, q1, q2, a, c, lo, hi, k, bounds):
+    """Write point ``q``'s first / last block per axis, ``ceil(q - a)`` / ``floor(q + c)``
+    (float32, as the tensor path), as box ``k`` of ``lo`` / ``hi`` ``(P, 3)`` unless it
+    equals box ``k - 1``, widen ``bounds`` and return the number of boxes written."""
+    x0, y0, z0 = np.ceil(q0 - a), np.ceil(q1 - a), np.ceil(q2 - a)
+    x1, y1, z1 = np.floor(q0 + c), np.floor(q1 + c), np.floor(q2 + c)
+    if k > 0 and (
+        lo[k - 1, 0] == x0 and lo[k - 1, 1] == y0 and lo[k - 1, 2] == z0
+        and hi[k - 1, 0] == x1 and hi[k - 1, 1] == y1 and hi[k - 1, 2] == z1
+    ):  # fmt: skip
+        return k  # neighbouring pixels mostly share their box
+    lo[k, 0], lo[k, 1], lo[k, 2] = x0, y0, z0
+    hi[k, 0], hi[k, 1], hi[k, 2] = x1, y1, z1
+    bounds[0], bounds[1], bounds[2] = min(bounds[0], x0), min(bounds[1], y0), min(bounds[2], z0)
+    bounds[3], bounds[4], bounds[5] = max(bounds[3], x1), max(bounds[4], y1), max(bounds[5], z1)
+    return k + 1
+
+
+def _pixel_block_bounds_py(depth, stride, K_inv, M, t, a, c, lo, hi, bounds):
+    """Back-project every ``stride``-th valid pixel of ``depth`` into block units,
+    ``q = t + (M · ray) · d`` with ``ray = K⁻¹ (u, v, 1)`` (float64, rounded to float32
+    as the tensor path's cached rays), and write its box of blocks (:func:`_write_box`).
 
     Args:
-        store: float32 block storage.
+        depth: ``(H, W)`` float32 z-depth; pixels not finite and ``> 0`` are skipped.
+        stride: pixel subsampling along each axis.
+        K_inv: ``(3, 3)`` float64 inverse intrinsics.
+        M, t: ``(3, 3)`` and ``(3,)`` float32 camera-to-lattice rotation and translation
+            (in block units).
+        a, c: float32 offsets of the first / last block (see the caller).
+        lo, hi: ``(P, 3)`` float32 outputs; bounds: ``(6,)`` float64 ``(min lo, max hi)``,
+            set to ``(+inf, -inf)`` by the caller.
+
+    Returns:
+        The number of boxes written (a box equal to the previous one is not repeated).
+    """
+    h, w = depth.shape
+    f32 = np.float32
+    k = 0
+    for v in range(0, h, stride):
+        for u in range(0, w, stride):
+            d = depth[v, u]
+            if not (d > 0 and d < np.inf):
+                continue
+            r0 = f32(K_inv[0, 0] * u + K_inv[0, 1] * v + K_inv[0, 2])
+            r1 = f32(K_inv[1, 0] * u + K_inv[1, 1] * v + K_inv[1, 2])
+            r2 = f32(K_inv[2, 0] * u + K_inv[2, 1] * v + K_inv[2, 2])
+            q0 = t[0] + (M[0, 0] * r0 + M[0, 1] * r1 + M[0, 2] * r2) * d
+            q1 = t[1] + (M[1, 0] * r0 + M[1, 1] * r1 + M[1, 2] * r2) * d
+            q2 = t[2] + (M[2, 0] * r0 + M[2, 1] * r1 + M[2, 2] * r2) * d
+            k = _write_box(q0, q1, q2, a, c, lo, hi, k, bounds)
+    return k
+
+
+def _point_block_bounds_py(qb, a, c, lo, hi, bounds):
+    """The boxes of blocks of points ``qb`` ``(3, P)`` float32 in block units
+    (:func:`_write_box`); returns the number of boxes written."""
+    k = 0
+    for i in range(qb.shape[1]):
+        k = _write_box(qb[0, i], qb[1, i], qb[2, i], a, c, lo, hi, k, bounds)
+    return k
+
+
+def _boxes_to_blocks_py(lo, hi, n, mn, dims):
+    """``(B, 3)`` int64 coordinates, in key order, of the blocks of the first ``n`` boxes
+    ``lo[k] .. hi[k]`` (inclusive, ``(P, 3)`` float32), inside the box of blocks starting
+    at ``mn`` ``(3,)`` int64 of size ``dims`` ``(3,)`` int64: marked in a bitmap (a box
+    equal to the previous one is skipped) and read back row-major."""
+    occ = np.zeros((dims[0], dims[1], dims[2]), np.bool_)
+    p0 = p1 = p2 = q0 = q1 = q2 = np.int64(-1)
+    for k in range(n):
+        x0, y0, z0 = np.int64(lo[k, 0]) - mn[0], np.int64(lo[k, 1]) - mn[1], np.int64(lo[k, 2]) - mn[2]
+        x1, y1, z1 = np.int64(hi[k, 0]) - mn[0], np.int64(hi[k, 1]) - mn[1], np.int64(hi[k, 2]) - mn[2]
+        if x0 == p0 and y0 == p1 and z0 == p2 and x1 == q0 and y1 == q1 and z1 == q2:
+            continue
+        p0, p1, p2, q0, q1, q2 = x0, y0, z0, x1, y1, z1
+        for x in range(x0, x1 + 1):
+            for y in range(y0, y1 + 1):
+                for z in range(z0, z1 + 1):
+                    occ[x, y, z] = True
+    out = np.empty((occ.sum(), 3), np.int64)
+    j = 0
+    for x in range(dims[0]):
+        for y in range(dims[1]):
+            for z in range(dims[2]):
+                if occ[x, y, z]:
+                    out[j, 0], out[j, 1], out[j, 2] = x + mn[0], y + mn[1], z + mn[2]
+                    j += 1
+    return out
+
+
+def _find_keys_py(index, slots, keys):
+    """Slots ``(M,)`` int64 of ``keys`` ``(M,)`` in the sorted ``index`` (slot of each key
+    ``slots``), -1 where a key is absent (binary search)."""
+    out = np.full(keys.shape[0], -1, np.int64)
+    if index.shape[0] == 0:
+        return out
+    pos = np.searchsorted(index, keys)
+    for j in range(keys.shape[0]):
+        p = pos[j]
+        if p < index.shape[0] and index[p] == keys[j]:
+            out[j] = slots[p]
+    return out
+
+
+def _merge_keys_py(index, slots, new_keys, new_slots):
+    """The sorted index ``(index, slots)`` with the absent, sorted ``new_keys`` and their
+    ``new_slots`` inserted: ``(keys, slots)`` of length ``N + M``, one merge."""
+    n, m = index.shape[0], new_keys.shape[0]
+    keys = np.empty(n + m, np.int64)
+    out = np.empty(n + m, np.int64)
+    i = j = 0
+    for k in range(n + m):
+        if j >= m or (i < n and index[i] < new_keys[j]):
+            keys[k], out[k] = index[i], slots[i]
+            i += 1
+        else:
+            keys[k], out[k] = new_keys[j], new_slots[j]
+            j += 1
+    return keys, out
+
+
+def _fuse_blocks_py(store, slots, coords, step, origin, A, c, local, depth, rgb, inv_t, weight):
+    """Fuse one frame into the rows ``slots`` ``(M,)`` of ``store`` ``(cap, 5, n)`` (tsdf,
+    weight, R, G, B), in place; row ``j``'s first voxel is at ``origin + coords[j] · step``.
+
+    Args:
+        store: float32 voxel storage.
         slots: int64 rows of the frame's blocks.
-        hc: ``(3, M)`` float32 ``(z·u'', z·v'', z)`` of each block's first voxel.
-        local: ``(3, n)`` float32 offsets of a block's voxels in that space.
-        lookup: ``((H+2)·(W+2),)`` float32 padded depth, ``-inf`` where there is none.
-        colors: ``(3, (H+2)·(W+2))`` float32 padded colour planes, or ``(0, 0)``.
-        wp: padded width ``W + 2``.
-        u_max, v_max: ``W + 1``, ``H + 1`` (the padded image's last column / row).
-        inv_t: ``1 / trunc``.
-        weight: the observation's weight.
+        coords: ``(M, 3)`` int64 lattice coordinates of the rows, in units of ``step``.
+        step, origin: float64 spacing and ``(3,)`` world position of coordinate 0.
+        A, c: ``(3, 3)`` and ``(3,)`` float64: ``A X + c = (z·u'', z·v'', z)`` with
+            ``u'' = u + 1.5`` (the padded image's pixel, as the tensor path).
+        local: ``(3, n)`` float32 offsets of a row's voxels in that space.
+        depth: ``(H, W)`` float32 z-depth (pixels not finite and ``> 0`` observe nothing).
+        rgb: ``(H, W, 3)`` uint8 colours, or ``(0, 0, 3)`` for none.
+        inv_t: ``1 / trunc``; weight: the observation's weight.
     """
     n = local.shape[1]
+    h, w = depth.shape
     f32 = np.float32
-    u_hi, v_hi, it, w_obs = f32(u_max), f32(v_max), f32(inv_t), f32(weight)
-    with_color = colors.shape[0] == 3
+    u_hi, v_hi, it, w_obs = f32(w + 1), f32(h + 1), f32(inv_t), f32(weight)
+    with_color = rgb.shape[0] == h and h > 0
     for j in range(slots.shape[0]):
         s = slots[j]
+        x = origin[0] + coords[j, 0] * step
+        y = origin[1] + coords[j, 1] * step
+        zc = origin[2] + coords[j, 2] * step
+        h0 = f32(c[0] + (A[0, 0] * x + A[0, 1] * y + A[0, 2] * zc))
+        h1 = f32(c[1] + (A[1, 0] * x + A[1, 1] * y + A[1, 2] * zc))
+        h2 = f32(c[2] + (A[2, 0] * x + A[2, 1] * y + A[2, 2] * zc))
         for i in range(n):
-            z = hc[2, j] + local[2, i]
-            u = (hc[0, j] + local[0, i]) / z
-            v = (hc[1, j] + local[1, i]) / z
+            z = h2 + local[2, i]
+            u = (h0 + local[0, i]) / z
+            v = (h1 + local[1, i]) / z
             u = min(max(u, f32(0.0)), u_hi)
             v = min(max(v, f32(0.0)), v_hi)
-            if not z > 0:  # behind the camera: read the padding
-                u, v = f32(0.0), f32(0.0)
-            pix = np.int64(np.int32(v)) * wp + np.int64(np.int32(u))
-            sdf = (lookup[pix] - z) * it
+            if not z > 0:  # behind the camera: the padding
+                continue
+            pu, pv = np.int32(u) - 1, np.int32(v) - 1  # -1 or W / H: the padding
+            if pu < 0 or pv < 0 or pu >= w or pv >= h:
+                continue
+            d = depth[pv, pu]
+            if not (d > 0 and d < np.inf):
+                continue
+            sdf = (d - z) * it
             if not sdf >= f32(-1.0):
                 continue
             obs = min(sdf, f32(1.0))
@@ -73,7 +207,7 @@ def _fuse_blocks_py(
             store[s, 0, i] = _lerp(store[s, 0, i], obs, gain)
             if with_color:
                 for k in range(3):
-                    store[s, 2 + k, i] = _lerp(store[s, 2 + k, i], colors[k, pix], gain)
+                    store[s, 2 + k, i] = _lerp(store[s, 2 + k, i], f32(rgb[pv, pu, k]), gain)
 
 
 def _lerp_py(a, b, t):
@@ -85,8 +219,17 @@ def _lerp_py(a, b, t):
 
 
 if njit is not None:
-    _lerp = njit(cache=True, inline="always")(_lerp_py)
-    fuse_blocks = njit(cache=True, nogil=True)(_fuse_blocks_py)  # compiled once, cached
+    _jit = njit(cache=True, nogil=True, error_model="numpy")  # IEEE division, as torch
+    _inline = njit(cache=True, inline="always")
+    _lerp = _inline(_lerp_py)
+    _write_box = _inline(_write_box)
+    pixel_block_bounds = _jit(_pixel_block_bounds_py)
+    point_block_bounds = _jit(_point_block_bounds_py)
+    boxes_to_blocks = _jit(_boxes_to_blocks_py)
+    find_keys = _jit(_find_keys_py)
+    merge_keys = _jit(_merge_keys_py)
+    fuse_blocks = _jit(_fuse_blocks_py)  # compiled once, cached
 else:  # pragma: no cover
     _lerp = _lerp_py
-    fuse_blocks = None
+    pixel_block_bounds = point_block_bounds = boxes_to_blocks = None
+    find_keys = merge_keys = fuse_blocks = None
