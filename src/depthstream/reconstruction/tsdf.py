@@ -39,7 +39,6 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from depthstream.geometry.pose import invert_transform
 from depthstream.reconstruction import tsdf_kernels
 from depthstream.reconstruction.mesh import (
     marching_cubes_blocks,
@@ -80,15 +79,17 @@ class FrameInputs:
         """``(H, W)`` bool: the depth is finite and ``> 0`` (NaN fails both tests)."""
         return (self.depth > 0) & (self.depth < math.inf)
 
-    def padded_projection(self) -> tuple[Tensor, Tensor]:
-        """``(A, c)`` float64, ``(3, 3)`` and ``(3,)``: ``A X + c = (z·u'', z·v'', z)`` for a
-        world point ``X`` at depth ``z`` projecting to pixel ``(u'' - 1.5, v'' - 1.5)`` (the
-        intrinsics shifted by 1.5 pixels, so ``floor(u'')`` is the nearest pixel of the
-        image padded by one pixel on each side)."""
-        T_cam_world = invert_transform(self.T_world_cam[None])[0]
-        K = self.K.clone()
+    def padded_projection(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, c)`` float64 NumPy, ``(3, 3)`` and ``(3,)``: ``A X + c = (z·u'', z·v'', z)``
+        for a world point ``X`` at depth ``z`` projecting to pixel ``(u'' - 1.5, v'' - 1.5)``
+        (the intrinsics shifted by 1.5 pixels, so ``floor(u'')`` is the nearest pixel of the
+        image padded by one pixel on each side): ``A = K' Rᵀ``, ``c = -A t`` for the pose
+        ``(R, t)`` (3×3 arithmetic, in NumPy on the host)."""
+        K = self.K.cpu().numpy().copy()
+        T = self.T_world_cam.cpu().numpy()
         K[:2] += 1.5 * K[2:3]
-        return K @ T_cam_world[:3, :3], K @ T_cam_world[:3, 3]
+        A = K @ T[:3, :3].T
+        return A, -(A @ T[:3, 3])
 
 
 def prepare_frame(
@@ -200,7 +201,7 @@ class VoxelRows:
         coords: ``(M, 3)`` int64 lattice coordinates of the rows' first voxels, in ``step``s.
         step: world length of a unit of ``coords``.
         origin: ``(3,)`` world position of coordinate 0 (the centre of voxel ``(0, 0, 0)``).
-        offsets: ``(n, 3)`` int64 voxel offsets of a row's voxels.
+        offsets: ``(3, n)`` float32 NumPy voxel offsets of a row's voxels.
     """
 
     store: Tensor
@@ -208,7 +209,7 @@ class VoxelRows:
     coords: Tensor
     step: float
     origin: Tensor
-    offsets: Tensor
+    offsets: np.ndarray
 
 
 def fuse_frame(
@@ -220,22 +221,27 @@ def fuse_frame(
     (:func:`~depthstream.reconstruction.tsdf_kernels.fuse_blocks`) where ``compiled`` (a CPU
     volume with Numba), else :func:`fuse_rows` ``chunk`` rows at a time."""
     A, c = frame.padded_projection()
-    local = (A * voxel_size).float() @ vox.offsets.T.float()  # (3, n)
-    origin = vox.origin.double()
+    local = (A * voxel_size).astype(np.float32) @ vox.offsets  # (3, n) float32
     if compiled:
-        rgb = frame.color if frame.color is not None else torch.zeros((0, 0, 3), dtype=torch.uint8)
+        rgb = _NO_COLOR if frame.color is None else frame.color.numpy()
         tsdf_kernels.fuse_blocks(
-            vox.store.numpy(), vox.rows.numpy(), vox.coords.numpy(), vox.step, origin.numpy(),
-            A.numpy(), c.numpy(), local.numpy(), frame.depth.numpy(), rgb.numpy(),
+            vox.store.numpy(), vox.rows.numpy(), vox.coords.numpy(), vox.step,
+            vox.origin.double().numpy(), A, c, local, frame.depth.numpy(), rgb,
             1.0 / trunc, weight,
         )  # fmt: skip
         return
+    dev = vox.store.device
+    A, c, local = (torch.from_numpy(x).to(dev) for x in (A, c, local))
+    origin = vox.origin.double()
     tables = (padded_tables(frame), (frame.width, frame.height))
     for start in range(0, vox.rows.numel(), chunk):
         rows = vox.rows[start : start + chunk]
         corner = origin + vox.coords[start : start + chunk].double() * vox.step
         hc = torch.addmm(c[None], corner, A.T).float().T.contiguous()  # (3, M)
         fuse_rows(vox.store, rows, hc, local, tables, 1.0 / trunc, weight)
+
+
+_NO_COLOR = np.zeros((0, 0, 3), np.uint8)
 
 
 def use_compiled(kernel: str, device: torch.device, what: str) -> bool:
@@ -303,11 +309,11 @@ class TSDFVolume:
         self.color = self._store[:, 2:].permute(0, 2, 1).view(*dims, 3)
         ij = torch.stack(torch.meshgrid(torch.arange(nx), torch.arange(ny), indexing="ij"), -1)
         coords = torch.cat([ij.reshape(-1, 2), torch.zeros((nx * ny, 1), dtype=torch.int64)], 1)
-        offsets = torch.zeros((nz, 3), dtype=torch.int64)
-        offsets[:, 2] = torch.arange(nz)
+        offsets = np.zeros((3, nz), np.float32)
+        offsets[2] = np.arange(nz)
         rows = torch.arange(nx * ny)
         self._rows = VoxelRows(
-            self._store, rows.to(dev), coords.to(dev), self.voxel_size, self.origin, offsets.to(dev)
+            self._store, rows.to(dev), coords.to(dev), self.voxel_size, self.origin, offsets
         )
 
     @classmethod
@@ -514,6 +520,7 @@ class SparseTSDFVolume:
         self._rays_key: tuple | None = None  # the pixel rays' intrinsics and image size
         r = torch.arange(self.block_size, device=dev)
         self._local = torch.stack(torch.meshgrid(r, r, r, indexing="ij"), -1).reshape(n, 3)
+        self._offsets = self._local.T.float().cpu().numpy()  # (3, n) for fuse_frame
 
     @property
     def num_blocks(self) -> int:
@@ -619,9 +626,10 @@ class SparseTSDFVolume:
         if need > cap:
             cap = max(need, 2 * cap, 64)
             k = self.num_blocks
-            store = torch.zeros((cap, *self._store.shape[1:]), device=self.device)
-            store[:, 0] = 1.0
+            store = torch.empty((cap, *self._store.shape[1:]), device=self.device)
             store[:k] = self._store[:k]
+            store[k:] = 0.0
+            store[k:, 0] = 1.0
             self._set_store(store)
 
     def _set_store(self, store: Tensor) -> None:
@@ -684,7 +692,9 @@ class SparseTSDFVolume:
         if coords.shape[0] == 0:
             return
         slots = self.allocate(coords)  # (may grow the storage)
-        vox = VoxelRows(self._store, slots, coords, self.voxel_size * b, self.origin, self._local)
+        vox = VoxelRows(
+            self._store, slots, coords, self.voxel_size * b, self.origin, self._offsets
+        )
         fuse_frame(vox, frame, self.voxel_size, self.trunc, weight, self.chunk, self._kernel is not None)
 
     def _lattice_points(self, frame: FrameInputs, unit: float) -> Tensor:
@@ -782,13 +792,12 @@ class SparseTSDFVolume:
         """:meth:`_blocks_near_bitmap` of the frame's back-projected points
         (:meth:`_lattice_points` in block units) in one compiled pass over the pixels."""
         unit = self.voxel_size * self.block_size
-        T = frame.T_world_cam / unit
-        M = T[:3, :3].float().numpy()
-        t = (T[:3, 3] - self.origin / unit).float().numpy()
-        h, w, s = frame.height, frame.width, self.alloc_stride
-        n_max = -(-h // s) * -(-w // s)
-        args = (frame.depth.numpy(), s, torch.linalg.inv(frame.K).numpy(), M, t)
-        return self._boxes_compiled(tsdf_kernels.pixel_block_bounds, n_max, *args)
+        T = frame.T_world_cam.numpy() / unit
+        M = T[:3, :3].astype(np.float32)
+        t = (T[:3, 3] - self.origin.numpy() / unit).astype(np.float32)
+        rays = self._pixel_rays(frame.K, frame.height, frame.width).numpy()
+        args = (frame.depth.numpy(), self.alloc_stride, rays, M, t)
+        return self._boxes_compiled(tsdf_kernels.pixel_block_bounds, rays.shape[1], *args)
 
     def _boxes_compiled(self, bounds_fn, n_max: int, *args) -> Tensor:
         """The blocks of the points' boxes found by ``bounds_fn``

@@ -32,12 +32,10 @@ except ImportError:  # pragma: no cover - exercised only without numba
     njit = None
 
 
-def _write_box(q0, q1, q2, a, c, lo, hi, k, bounds):
-    """Write point ``q``'s first / last block per axis, ``ceil(q - a)`` / ``floor(q + c)``
-    (float32, as the tensor path), as box ``k`` of ``lo`` / ``hi`` ``(P, 3)`` unless it
-    equals box ``k - 1``, widen ``bounds`` and return the number of boxes written."""
-    x0, y0, z0 = np.ceil(q0 - a), np.ceil(q1 - a), np.ceil(q2 - a)
-    x1, y1, z1 = np.floor(q0 + c), np.floor(q1 + c), np.floor(q2 + c)
+def _write_box(x0, y0, z0, x1, y1, z1, lo, hi, k, bounds):
+    """Write the box of blocks ``(x0, y0, z0) .. (x1, y1, z1)`` as box ``k`` of ``lo`` /
+    ``hi`` ``(P, 3)`` unless it equals box ``k - 1``, widen ``bounds`` ``(6,)`` and return
+    the number of boxes written."""
     if k > 0 and (
         lo[k - 1, 0] == x0 and lo[k - 1, 1] == y0 and lo[k - 1, 2] == z0
         and hi[k - 1, 0] == x1 and hi[k - 1, 1] == y1 and hi[k - 1, 2] == z1
@@ -50,15 +48,17 @@ def _write_box(q0, q1, q2, a, c, lo, hi, k, bounds):
     return k + 1
 
 
-def _pixel_block_bounds_py(depth, stride, K_inv, M, t, a, c, lo, hi, bounds):
+def _pixel_block_bounds_py(depth, stride, rays, M, t, a, c, lo, hi, bounds):
     """Back-project every ``stride``-th valid pixel of ``depth`` into block units,
-    ``q = t + (M · ray) · d`` with ``ray = K⁻¹ (u, v, 1)`` (float64, rounded to float32
-    as the tensor path's cached rays), and write its box of blocks (:func:`_write_box`).
+    ``q = t + (M · ray) · d``, and write its box of blocks, first block ``ceil(q - a)`` and
+    last ``floor(q + c)`` per axis (float32, as the tensor path), into ``lo`` / ``hi``.
+    Each image row is computed in a branch-free (vectorised) loop, then its boxes are
+    written (:func:`_write_box`).
 
     Args:
         depth: ``(H, W)`` float32 z-depth; pixels not finite and ``> 0`` are skipped.
         stride: pixel subsampling along each axis.
-        K_inv: ``(3, 3)`` float64 inverse intrinsics.
+        rays: ``(3, P)`` float32 ``K⁻¹ (u, v, 1)`` of the strided pixels, row-major.
         M, t: ``(3, 3)`` and ``(3,)`` float32 camera-to-lattice rotation and translation
             (in block units).
         a, c: float32 offsets of the first / last block (see the caller).
@@ -69,29 +69,45 @@ def _pixel_block_bounds_py(depth, stride, K_inv, M, t, a, c, lo, hi, bounds):
         The number of boxes written (a box equal to the previous one is not repeated).
     """
     h, w = depth.shape
-    f32 = np.float32
+    nu = (w + stride - 1) // stride
+    box = np.empty((7, nu), np.float32)  # one row's boxes and validity
+    m00, m01, m02, m10, m11, m12 = M[0, 0], M[0, 1], M[0, 2], M[1, 0], M[1, 1], M[1, 2]
+    m20, m21, m22, t0, t1, t2 = M[2, 0], M[2, 1], M[2, 2], t[0], t[1], t[2]
     k = 0
+    i = 0
     for v in range(0, h, stride):
-        for u in range(0, w, stride):
-            d = depth[v, u]
-            if not (d > 0 and d < np.inf):
-                continue
-            r0 = f32(K_inv[0, 0] * u + K_inv[0, 1] * v + K_inv[0, 2])
-            r1 = f32(K_inv[1, 0] * u + K_inv[1, 1] * v + K_inv[1, 2])
-            r2 = f32(K_inv[2, 0] * u + K_inv[2, 1] * v + K_inv[2, 2])
-            q0 = t[0] + (M[0, 0] * r0 + M[0, 1] * r1 + M[0, 2] * r2) * d
-            q1 = t[1] + (M[1, 0] * r0 + M[1, 1] * r1 + M[1, 2] * r2) * d
-            q2 = t[2] + (M[2, 0] * r0 + M[2, 1] * r1 + M[2, 2] * r2) * d
-            k = _write_box(q0, q1, q2, a, c, lo, hi, k, bounds)
+        row = depth[v, ::stride]
+        r0s, r1s, r2s = rays[0, i : i + nu], rays[1, i : i + nu], rays[2, i : i + nu]
+        for j in range(nu):  # branch-free: vectorised
+            d = row[j]
+            r0, r1, r2 = r0s[j], r1s[j], r2s[j]
+            q0 = t0 + (m00 * r0 + m01 * r1 + m02 * r2) * d
+            q1 = t1 + (m10 * r0 + m11 * r1 + m12 * r2) * d
+            q2 = t2 + (m20 * r0 + m21 * r1 + m22 * r2) * d
+            box[0, j], box[1, j], box[2, j] = np.ceil(q0 - a), np.ceil(q1 - a), np.ceil(q2 - a)
+            box[3, j], box[4, j], box[5, j] = np.floor(q0 + c), np.floor(q1 + c), np.floor(q2 + c)
+            box[6, j] = np.float32((d > 0) & (d < np.inf))
+        i += nu
+        for j in range(nu):
+            if box[6, j] > 0:
+                k = _write_box(
+                    box[0, j], box[1, j], box[2, j], box[3, j], box[4, j], box[5, j],
+                    lo, hi, k, bounds,
+                )  # fmt: skip
     return k
 
 
 def _point_block_bounds_py(qb, a, c, lo, hi, bounds):
-    """The boxes of blocks of points ``qb`` ``(3, P)`` float32 in block units
+    """The boxes of blocks of points ``qb`` ``(3, P)`` float32 in block units, first block
+    ``ceil(qb - a)`` and last ``floor(qb + c)`` per axis, into ``lo`` / ``hi``
     (:func:`_write_box`); returns the number of boxes written."""
     k = 0
     for i in range(qb.shape[1]):
-        k = _write_box(qb[0, i], qb[1, i], qb[2, i], a, c, lo, hi, k, bounds)
+        q0, q1, q2 = qb[0, i], qb[1, i], qb[2, i]
+        k = _write_box(
+            np.ceil(q0 - a), np.ceil(q1 - a), np.ceil(q2 - a),
+            np.floor(q0 + c), np.floor(q1 + c), np.floor(q2 + c), lo, hi, k, bounds,
+        )  # fmt: skip
     return k
 
 
@@ -158,6 +174,11 @@ def _fuse_blocks_py(store, slots, coords, step, origin, A, c, local, depth, rgb,
     """Fuse one frame into the rows ``slots`` ``(M,)`` of ``store`` ``(cap, 5, n)`` (tsdf,
     weight, R, G, B), in place; row ``j``'s first voxel is at ``origin + coords[j] · step``.
 
+    The tensor path's operations (:func:`~depthstream.reconstruction.tsdf.fuse_rows`) in
+    the same order, against the depth padded by a pixel of "no depth": per row, a
+    branch-free (vectorised) loop projects the voxels to their padded pixels, and a second
+    loop updates the voxels observed.
+
     Args:
         store: float32 voxel storage.
         slots: int64 rows of the frame's blocks.
@@ -172,9 +193,13 @@ def _fuse_blocks_py(store, slots, coords, step, origin, A, c, local, depth, rgb,
     """
     n = local.shape[1]
     h, w = depth.shape
+    wp = w + 2
     f32 = np.float32
     u_hi, v_hi, it, w_obs = f32(w + 1), f32(h + 1), f32(inv_t), f32(weight)
     with_color = rgb.shape[0] == h and h > 0
+    lookup = _padded_depth(depth)
+    pix = np.empty(n, np.int64)
+    zs = np.empty(n, np.float32)
     for j in range(slots.shape[0]):
         s = slots[j]
         x = origin[0] + coords[j, 0] * step
@@ -183,22 +208,19 @@ def _fuse_blocks_py(store, slots, coords, step, origin, A, c, local, depth, rgb,
         h0 = f32(c[0] + (A[0, 0] * x + A[0, 1] * y + A[0, 2] * zc))
         h1 = f32(c[1] + (A[1, 0] * x + A[1, 1] * y + A[1, 2] * zc))
         h2 = f32(c[2] + (A[2, 0] * x + A[2, 1] * y + A[2, 2] * zc))
-        for i in range(n):
+        for i in range(n):  # branch-free: vectorised
             z = h2 + local[2, i]
-            u = (h0 + local[0, i]) / z
-            v = (h1 + local[1, i]) / z
-            u = min(max(u, f32(0.0)), u_hi)
-            v = min(max(v, f32(0.0)), v_hi)
-            if not z > 0:  # behind the camera: the padding
-                continue
-            pu, pv = np.int32(u) - 1, np.int32(v) - 1  # -1 or W / H: the padding
-            if pu < 0 or pv < 0 or pu >= w or pv >= h:
-                continue
-            d = depth[pv, pu]
-            if not (d > 0 and d < np.inf):
-                continue
-            sdf = (d - z) * it
-            if not sdf >= f32(-1.0):
+            u = min(max((h0 + local[0, i]) / z, f32(0.0)), u_hi)  # clamped to the padding
+            v = min(max((h1 + local[1, i]) / z, f32(0.0)), v_hi)
+            front = z > 0  # else the padding
+            pu = np.int32(u) if front else np.int32(0)
+            pv = np.int32(v) if front else np.int32(0)
+            pix[i] = np.int64(pv) * wp + np.int64(pu)
+            zs[i] = z
+        for i in range(n):
+            p = pix[i]
+            sdf = (lookup[p] - zs[i]) * it
+            if not sdf >= f32(-1.0):  # also where there is no depth (-inf)
                 continue
             obs = min(sdf, f32(1.0))
             w_new = store[s, 1, i] + w_obs
@@ -206,8 +228,24 @@ def _fuse_blocks_py(store, slots, coords, step, origin, A, c, local, depth, rgb,
             store[s, 1, i] = w_new
             store[s, 0, i] = _lerp(store[s, 0, i], obs, gain)
             if with_color:
+                pv = p // wp
+                pu = p - pv * wp
                 for k in range(3):
-                    store[s, 2 + k, i] = _lerp(store[s, 2 + k, i], f32(rgb[pv, pu, k]), gain)
+                    col = f32(rgb[pv - 1, pu - 1, k])
+                    store[s, 2 + k, i] = _lerp(store[s, 2 + k, i], col, gain)
+
+
+def _padded_depth_py(depth):
+    """``((H+2)·(W+2),)`` float32: ``depth`` ``(H, W)`` padded by one pixel on every side,
+    ``-inf`` in the padding and where the depth is not finite and ``> 0``."""
+    h, w = depth.shape
+    out = np.full((h + 2) * (w + 2), -np.inf, np.float32)
+    for v in range(h):
+        for u in range(w):
+            d = depth[v, u]
+            if d > 0 and d < np.inf:
+                out[(v + 1) * (w + 2) + u + 1] = d
+    return out
 
 
 def _lerp_py(a, b, t):
@@ -222,6 +260,7 @@ if njit is not None:
     _jit = njit(cache=True, nogil=True, error_model="numpy")  # IEEE division, as torch
     _inline = njit(cache=True, inline="always")
     _lerp = _inline(_lerp_py)
+    _padded_depth = _inline(_padded_depth_py)
     _write_box = _inline(_write_box)
     pixel_block_bounds = _jit(_pixel_block_bounds_py)
     point_block_bounds = _jit(_point_block_bounds_py)
@@ -230,6 +269,6 @@ if njit is not None:
     merge_keys = _jit(_merge_keys_py)
     fuse_blocks = _jit(_fuse_blocks_py)  # compiled once, cached
 else:  # pragma: no cover
-    _lerp = _lerp_py
+    _lerp, _padded_depth = _lerp_py, _padded_depth_py
     pixel_block_bounds = point_block_bounds = boxes_to_blocks = None
     find_keys = merge_keys = fuse_blocks = None
