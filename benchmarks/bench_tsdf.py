@@ -6,11 +6,17 @@ of the back-projected depths plus truncation and one voxel, ``--resolution`` vox
 its longest side, truncation 4 voxels) and fuses every frame, with colour, into
 
 * depthstream's dense box (``TSDFVolume``) and sparse voxel blocks (``SparseTSDFVolume``,
-  allocated from every pixel, and from every 4th pixel along each axis as Open3D does);
-* Open3D's ``ScalableTSDFVolume``, tensor ``VoxelBlockGrid`` and ``UniformTSDFVolume``
+  allocated from every pixel, its default, and from every 4th pixel along each axis);
+* Open3D's ``ScalableTSDFVolume`` with its defaults (``depth_sampling_stride=4``: blocks
+  allocated from every 4th pixel along each axis; ``volume_unit_resolution=16``), tensor
+  ``VoxelBlockGrid`` (8³ blocks, allocation from every pixel) and ``UniformTSDFVolume``
   (a cube, so it holds more voxels than the box), at the same voxel size and truncation
   (``pip install 'depthstream[bench]'``: Open3D is pinned to 0.19.0, whose scalable
   volume reads ``depth_scale`` correctly; 0.20's does not).
+
+On CPU depthstream runs its compiled Numba loops (``reconstruction/tsdf_kernels.py``);
+their first call in a process compiles them or loads Numba's on-disk cache, so every
+method is run once before the timed rounds.
 
 The methods run in interleaved rounds (each round runs every method once, in a rotated
 order); the table gives the median fusion wall time and CPU time (``process_time``, the
@@ -215,7 +221,8 @@ def main() -> None:
     print(
         f"{args.frames} {args.scene} frames of {args.height}x{args.width}; voxel {s['voxel']:.4g} "
         f"{s['unit']}, truncation 4 voxels, box {s['dims'][0]}x{s['dims'][1]}x{s['dims'][2]} = "
-        f"{n_box / 1e6:.2f} M voxels; {args.rounds} interleaved rounds"
+        f"{n_box / 1e6:.2f} M voxels; {args.rounds} interleaved rounds after one warm-up; "
+        "Open3D Scalable at its default depth_sampling_stride 4"
     )
     runners: dict[str, Callable[[], dict]] = {
         "depthstream dense": lambda: run_depthstream(s, False, args.device),
@@ -230,6 +237,8 @@ def main() -> None:
     if "dense" in args.skip:
         runners.pop("depthstream dense")
     names = list(runners)
+    for n in names:  # warm-up: Numba's compilation / cache load, Open3D's first call
+        runners[n]()
     results: dict[str, list[dict]] = {n: [] for n in names}
     for r in range(args.rounds):
         for n in names[r % len(names) :] + names[: r % len(names)]:  # rotated order

@@ -493,3 +493,109 @@ def test_cuda_sparse_fusion_matches_cpu(sphere_views):
     assert torch.allclose(t_g.cpu()[same], t_c[same], atol=1e-3)
     chamfer, _ = vertex_chamfer(gpu.extract_mesh()[0], cpu.extract_mesh()[0])
     assert chamfer < 0.01 * VOXEL
+
+
+def test_dense_compiled_kernel_equals_the_tensor_path(sphere_views):
+    """The dense box fuses with the same rule as the sparse blocks (fuse_frame): its
+    compiled CPU loop (tsdf_kernels.fuse_blocks over rows of voxel columns) and the
+    tensor path (fuse_rows) give the same weights, tsdf and colours voxel by voxel."""
+    pytest.importorskip("numba", reason="the compiled kernel needs Numba")
+    depths, poses = sphere_views
+    colors = [torch.full((H, W, 3), 30 * i, dtype=torch.uint8) for i in range(len(depths))]
+    lo, hi = bounds_from_frames(depths, K, poses, margin=4 * VOXEL)
+    vols = [TSDFVolume.from_bounds(lo, hi, VOXEL, kernel=k) for k in ("auto", "torch")]
+    assert vols[0]._compiled and not vols[1]._compiled
+    for vol in vols:
+        for d, T, c in zip(depths, poses, colors, strict=True):
+            vol.integrate(d, K, T, color=c, weight=0.7)
+    fast, ref = vols
+    assert torch.equal(fast.weight, ref.weight)
+    assert int((ref.weight > 0).sum()) > 10_000
+    assert torch.allclose(fast.tsdf, ref.tsdf, atol=1e-6, rtol=0)
+    assert torch.allclose(fast.color, ref.color, atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="kernel must be auto or torch"):
+        TSDFVolume((0, 0, 0), 0.1, (4, 4, 4), kernel="numba")
+
+
+@pytest.mark.parametrize("stride", [1, 3])
+def test_sparse_compiled_block_search_equals_the_tensor_path(sphere_views, stride):
+    """One compiled pass over the pixels (tsdf_kernels.pixel_block_bounds and
+    boxes_to_blocks) finds exactly the blocks of the tensor path (back-projected points,
+    bitmap search), with invalid pixels (0, negative, NaN, inf) skipped."""
+    pytest.importorskip("numba", reason="the compiled kernel needs Numba")
+    from depthstream.reconstruction.tsdf import prepare_frame
+
+    depths, poses = sphere_views
+    depth = depths[2].clone()
+    depth[::7, ::5] = 0.0
+    depth[3::11, 1::3] = float("nan")
+    depth[5::13, 2::7] = float("inf")
+    depth[1::17, ::4] = -1.0
+    origin = torch.tensor([0.013, -0.021, 0.007])
+    fast, ref = (
+        SparseTSDFVolume(VOXEL, origin=origin, alloc_stride=stride, kernel=k)
+        for k in ("auto", "torch")
+    )
+    frame = prepare_frame(depth, K, poses[2], None, fast.device, "test")
+    got = fast._frame_blocks_compiled(frame)
+    expected = ref._blocks_near_bitmap(ref._lattice_points(frame, VOXEL * ref.block_size))
+    assert expected.shape[0] > 20
+    assert torch.equal(got, expected)
+
+
+def test_sparse_compiled_index_equals_the_tensor_path():
+    """Block look-up and insertion in the sorted key index (tsdf_kernels.find_keys and
+    merge_keys) give the tensor path's slots, keys and key order, batch after batch."""
+    pytest.importorskip("numba", reason="the compiled kernel needs Numba")
+    gen = torch.Generator().manual_seed(1)
+    fast, ref = (SparseTSDFVolume(VOXEL, kernel=k) for k in ("auto", "torch"))
+    for _ in range(4):  # overlapping batches: some blocks are found, some inserted
+        coords = torch.unique(torch.randint(-6, 6, (150, 3), generator=gen), dim=0)
+        coords = coords[torch.randperm(coords.shape[0], generator=gen)]  # any order
+        slots = fast.allocate(coords)
+        assert torch.equal(slots, ref.allocate(coords))
+        assert torch.equal(fast._keys, ref._keys) and torch.equal(fast._slots, ref._slots)
+        assert torch.equal(fast.block_coords, ref.block_coords)
+        assert torch.equal(fast.block_coords[slots], coords)
+    assert bool((fast._keys[1:] > fast._keys[:-1]).all())
+    assert 150 < fast.num_blocks < 4 * 150
+
+
+def test_open3d_uniform_volume_agrees_with_the_dense_box(sphere_views):
+    """Open3D 0.19's UniformTSDFVolume on the same voxels and truncation (reference:
+    isl-org/Open3D cpp/open3d/pipelines/integration/UniformTSDFVolume.cpp,
+    IntegrateWithDepthToCameraDistanceMultiplier and ExtractTriangleMesh: voxel centres at
+    origin + (i + ½)·voxel, nearest pixel, running average, only cubes with all eight
+    weights > 0 meshed). Open3D scales the sdf by the ray's length per unit z, which moves
+    the values but not the zero crossing: the meshes agree to a small fraction of a voxel."""
+    o3d = pytest.importorskip(
+        "open3d", reason="Open3D is optional (pip install 'depthstream[bench]')"
+    )
+    depths, poses = sphere_views
+    res, corner = 56, -1.4  # a cube of 56 voxels from -1.4 on every axis
+    ours = TSDFVolume((corner + VOXEL / 2,) * 3, VOXEL, (res, res, res))
+    theirs = o3d.pipelines.integration.UniformTSDFVolume(
+        length=res * VOXEL,
+        resolution=res,
+        sdf_trunc=4 * VOXEL,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
+        origin=np.full((3, 1), corner),
+    )
+    intr = o3d.camera.PinholeCameraIntrinsic(
+        W, H, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    )
+    for d, T in zip(depths, poses, strict=True):
+        ours.integrate(d, K, T)
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.zeros((H, W, 3), np.uint8)),
+            o3d.geometry.Image(np.ascontiguousarray(d.numpy().astype(np.float32))),
+            depth_scale=1.0,
+            depth_trunc=1e6,
+            convert_rgb_to_intensity=False,
+        )
+        theirs.integrate(rgbd, intr, np.linalg.inv(T.numpy()))
+    verts, _, _ = ours.extract_mesh()
+    ref = np.asarray(theirs.extract_triangle_mesh().vertices)
+    chamfer, _ = vertex_chamfer(verts, ref)
+    assert chamfer < 0.02 * VOXEL  # measured 0.010
+    assert abs(len(verts) - len(ref)) < 0.01 * len(ref)
