@@ -3,8 +3,8 @@
 Eager PyTorch fuses a frame in some forty tensor operations (back-project, bound, mark,
 dilate, look up, then project, clamp, look up, test, average, each a full tensor); on CPU
 these kernels do the whole frame in three compiled loops with Numba (no-python mode, one
-thread, no fast-math; the first call compiles them, ~3 s, or loads them from Numba's
-on-disk cache, ~0.5 s):
+thread, no fast-math; the first call compiles them, ~12 s on the loaded 2-core dev
+machine, or loads them from Numba's on-disk cache, ~1.4 s):
 
 * :func:`pixel_block_bounds` back-projects every ``stride``-th valid pixel into block
   units and writes the first and last block of each point's ``± trunc`` box (one pass over
@@ -114,42 +114,46 @@ def _point_block_bounds_py(qb, a, c, lo, hi, bounds):
 def _boxes_to_blocks_py(lo, hi, n, mn, dims):
     """``(B, 3)`` int64 coordinates, in key order, of the blocks of the first ``n`` boxes
     ``lo[k] .. hi[k]`` (inclusive, ``(P, 3)`` float32), inside the box of blocks starting
-    at ``mn`` ``(3,)`` int64 of size ``dims`` ``(3,)`` int64: marked in a bitmap (a box
-    equal to the previous one is skipped) and read back row-major."""
-    occ = np.zeros((dims[0], dims[1], dims[2]), np.bool_)
-    p0 = p1 = p2 = q0 = q1 = q2 = np.int64(-1)
+    at ``mn`` ``(3,)`` int64 of size ``dims`` ``(3,)`` int64: marked in a bitmap and read
+    back row-major."""
+    ny, nz = dims[1], dims[2]
+    occ = np.zeros(dims[0] * ny * nz, np.bool_)
+    count = 0
     for k in range(n):
         x0, y0, z0 = np.int64(lo[k, 0]) - mn[0], np.int64(lo[k, 1]) - mn[1], np.int64(lo[k, 2]) - mn[2]
         x1, y1, z1 = np.int64(hi[k, 0]) - mn[0], np.int64(hi[k, 1]) - mn[1], np.int64(hi[k, 2]) - mn[2]
-        if x0 == p0 and y0 == p1 and z0 == p2 and x1 == q0 and y1 == q1 and z1 == q2:
-            continue
-        p0, p1, p2, q0, q1, q2 = x0, y0, z0, x1, y1, z1
         for x in range(x0, x1 + 1):
             for y in range(y0, y1 + 1):
                 for z in range(z0, z1 + 1):
-                    occ[x, y, z] = True
-    out = np.empty((occ.sum(), 3), np.int64)
+                    f = (x * ny + y) * nz + z
+                    if not occ[f]:
+                        occ[f] = True
+                        count += 1
+    out = np.empty((count, 3), np.int64)
     j = 0
-    for x in range(dims[0]):
-        for y in range(dims[1]):
-            for z in range(dims[2]):
-                if occ[x, y, z]:
-                    out[j, 0], out[j, 1], out[j, 2] = x + mn[0], y + mn[1], z + mn[2]
-                    j += 1
+    for f in range(occ.shape[0]):
+        if occ[f]:
+            out[j, 0] = f // (ny * nz) + mn[0]
+            out[j, 1] = (f // nz) % ny + mn[1]
+            out[j, 2] = f % nz + mn[2]
+            j += 1
     return out
 
 
 def _find_keys_py(index, slots, keys):
     """Slots ``(M,)`` int64 of ``keys`` ``(M,)`` in the sorted ``index`` (slot of each key
     ``slots``), -1 where a key is absent (binary search)."""
-    out = np.full(keys.shape[0], -1, np.int64)
-    if index.shape[0] == 0:
-        return out
-    pos = np.searchsorted(index, keys)
+    out = np.empty(keys.shape[0], np.int64)
     for j in range(keys.shape[0]):
-        p = pos[j]
-        if p < index.shape[0] and index[p] == keys[j]:
-            out[j] = slots[p]
+        key = keys[j]
+        a, b = 0, index.shape[0]  # the first position whose key is >= key, in [a, b]
+        while a < b:
+            mid = (a + b) // 2
+            if index[mid] < key:
+                a = mid + 1
+            else:
+                b = mid
+        out[j] = slots[a] if a < index.shape[0] and index[a] == key else -1
     return out
 
 
