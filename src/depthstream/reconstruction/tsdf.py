@@ -692,10 +692,10 @@ class SparseTSDFVolume:
         if coords.shape[0] == 0:
             return
         slots = self.allocate(coords)  # (may grow the storage)
-        vox = VoxelRows(
-            self._store, slots, coords, self.voxel_size * b, self.origin, self._offsets
+        vox = VoxelRows(self._store, slots, coords, self.voxel_size * b, self.origin, self._offsets)
+        fuse_frame(
+            vox, frame, self.voxel_size, self.trunc, weight, self.chunk, self._kernel is not None
         )
-        fuse_frame(vox, frame, self.voxel_size, self.trunc, weight, self.chunk, self._kernel is not None)
 
     def _lattice_points(self, frame: FrameInputs, unit: float) -> Tensor:
         """``(3, P)`` float32 back-projections of the frame's valid pixels (every
@@ -816,7 +816,9 @@ class SparseTSDFVolume:
             return torch.zeros((0, 3), dtype=torch.int64, device=self.device)
         mn, mx = bounds[:3].tolist(), bounds[3:].tolist()
         dims = np.array(_box_dims(mn, mx), np.int64)
-        return torch.from_numpy(tsdf_kernels.boxes_to_blocks(lo, hi, n, np.array(mn, np.int64), dims))
+        return torch.from_numpy(
+            tsdf_kernels.boxes_to_blocks(lo, hi, n, np.array(mn, np.int64), dims)
+        )
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The fused surface, meshed block by block with a 1-voxel overlap.

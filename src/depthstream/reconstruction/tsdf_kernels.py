@@ -120,8 +120,16 @@ def _boxes_to_blocks_py(lo, hi, n, mn, dims):
     occ = np.zeros(dims[0] * ny * nz, np.bool_)
     count = 0
     for k in range(n):
-        x0, y0, z0 = np.int64(lo[k, 0]) - mn[0], np.int64(lo[k, 1]) - mn[1], np.int64(lo[k, 2]) - mn[2]
-        x1, y1, z1 = np.int64(hi[k, 0]) - mn[0], np.int64(hi[k, 1]) - mn[1], np.int64(hi[k, 2]) - mn[2]
+        x0, y0, z0 = (
+            np.int64(lo[k, 0]) - mn[0],
+            np.int64(lo[k, 1]) - mn[1],
+            np.int64(lo[k, 2]) - mn[2],
+        )
+        x1, y1, z1 = (
+            np.int64(hi[k, 0]) - mn[0],
+            np.int64(hi[k, 1]) - mn[1],
+            np.int64(hi[k, 2]) - mn[2],
+        )
         for x in range(x0, x1 + 1):
             for y in range(y0, y1 + 1):
                 for z in range(z0, z1 + 1):
