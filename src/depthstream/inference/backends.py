@@ -186,10 +186,27 @@ def cached_onnx(model: nn.Module, folder: Path, height: int, width: int, batch: 
 # ------------------------------------------------------------------------------- sessions
 
 
-class _OpenVINOSession:
-    """One compiled OpenVINO model: ``run(feeds) -> [depth, state_out_0, ...]`` (numpy)."""
+def static_openvino_model(core: Any, path: Path, batch: int) -> Any:
+    """The ONNX graph at ``path`` read by OpenVINO with its dynamic batch fixed to ``batch``.
 
-    def __init__(self, path: Path, precision: str, threads: int):
+    The exported graph has a dynamic batch axis; a runner compiles one graph per input
+    shape anyway, and with every shape static OpenVINO folds the shape arithmetic once and
+    picks its static kernels, instead of re-inferring shapes at every node of every call
+    (measured: about 10 % of a frame for the baseline and the recurrent networks alike,
+    ``benchmarks/recurrent_speed.py``). The numbers are the same.
+    """
+    model = core.read_model(str(path))
+    model.reshape({
+        port.get_any_name(): [batch if dim.is_dynamic else dim.get_length() for dim in port.get_partial_shape()]
+        for port in model.inputs
+    })
+    return model
+
+
+class _OpenVINOSession:
+    """One compiled OpenVINO model at a static shape: ``run(feeds) -> [depth, state_out_0, ...]`` (numpy)."""
+
+    def __init__(self, path: Path, precision: str, threads: int, batch: int = 1, profile: bool = False):
         import openvino as ov
 
         core = ov.Core()
@@ -199,7 +216,9 @@ class _OpenVINOSession:
             "PERFORMANCE_HINT": "LATENCY",
             "INFERENCE_NUM_THREADS": int(threads),
         }
-        self.compiled = core.compile_model(str(path), "CPU", config)
+        if profile:
+            config["PERF_COUNT"] = True
+        self.compiled = core.compile_model(static_openvino_model(core, path, batch), "CPU", config)
         self.request = self.compiled.create_infer_request()
         self.outputs = [self.compiled.output(i) for i in range(len(self.compiled.outputs))]
 
@@ -243,10 +262,12 @@ class GraphRunner:
         precision: ``"auto"``, ``"bf16"`` or ``"fp32"`` (ONNX Runtime: fp32 only).
         threads: intra-op threads; default ``torch.get_num_threads()``.
         fingerprint: the content hash of the model (default :func:`model_fingerprint`).
+        profile: OpenVINO only: compile with per-node timing (``PERF_COUNT``), read by
+            :meth:`profile_ms` (for benchmarks; it slows every call a little).
     """
 
     def __init__(self, model: nn.Module, backend: str = "openvino", precision: str = "auto",
-                 threads: int | None = None, fingerprint: str | None = None):
+                 threads: int | None = None, fingerprint: str | None = None, profile: bool = False):
         if backend not in GRAPH_BACKENDS:
             raise ValueError(f"GraphRunner backend must be one of {', '.join(GRAPH_BACKENDS)}, got {backend!r}.")
         if backend == "onnxruntime" and precision not in ("auto", "fp32", "eager"):
@@ -257,6 +278,7 @@ class GraphRunner:
         self.mode = f"{backend} {self.precision}"
         self.threads = int(threads or torch.get_num_threads())
         self.fingerprint = fingerprint
+        self.profile = bool(profile) and backend == "openvino"
         self.stateful = bool(getattr(getattr(model, "bottleneck", None), "stateful", False))
         self.device = torch.device("cpu")
         self.first_call_s: dict[tuple[int, int, int], float] = {}
@@ -277,7 +299,7 @@ class GraphRunner:
         path, hit = cached_onnx(self.model, folder, shape[1], shape[2], shape[0])
         exported = time.perf_counter()
         if self.backend == "openvino":
-            session: Any = _OpenVINOSession(path, self.precision, self.threads)
+            session: Any = _OpenVINOSession(path, self.precision, self.threads, shape[0], self.profile)
         else:
             session = _OnnxRuntimeSession(path, self.threads)
         self._initial[shape] = list(initial_state_feeds(self.model, *shape).values())  # state_in_0, 1, ...
@@ -305,6 +327,17 @@ class GraphRunner:
         outputs = session.run(feeds)
         new_state = tuple(torch.from_numpy(o) for o in outputs[1:]) if self.stateful else None
         return {"depth": torch.from_numpy(outputs[0]), "state": new_state}
+
+    def profile_ms(self, image_shape: Sequence[int]) -> dict[str, tuple[str, float]]:
+        """OpenVINO's per-node profile of the last call at ``image_shape`` ``(B, 3, H, W)``:
+        ``{node name: (node type / kernel, ms)}`` (needs ``profile=True``)."""
+        if not self.profile:
+            raise ValueError("profile_ms needs a GraphRunner built with profile=True on the openvino backend.")
+        session = self._sessions[(int(image_shape[0]), int(image_shape[-2]), int(image_shape[-1]))]
+        return {
+            info.node_name: (f"{info.node_type}/{info.exec_type}", info.real_time.total_seconds() * 1e3)
+            for info in session.request.get_profiling_info()
+        }
 
     def __repr__(self) -> str:
         return f"GraphRunner(backend={self.backend!r}, precision={self.precision!r}, threads={self.threads})"
