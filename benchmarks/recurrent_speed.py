@@ -37,6 +37,13 @@ Usage::
     python benchmarks/recurrent_speed.py --extra                # + attention at 128/256 and 512/512 channels
     python benchmarks/recurrent_speed.py --backend torch --mode fp32   # torch fp32 channels_last
     python benchmarks/recurrent_speed.py --device cuda --threads 0
+    python benchmarks/recurrent_speed.py --threads 2 --profile 30     # OpenVINO per-node profile, grouped
+
+``--profile FRAMES`` times nothing: it compiles the baseline and the recurrent rows with
+OpenVINO's ``PERF_COUNT`` and prints, per row, the per-node times (median over the frames)
+summed over the encoder, the recurrent convolutions, the rest of the recurrent block (gates,
+attention, history shift), the reorders / converts at the state inputs and outputs and the
+decoder, and the same per kernel type: where a row's extra time per frame goes.
 """
 
 from __future__ import annotations
@@ -55,7 +62,7 @@ import torch
 from torch import Tensor, nn
 
 from depthstream.config import ModelConfig, load_config
-from depthstream.inference.backends import BACKENDS, make_runner
+from depthstream.inference.backends import BACKENDS, GraphRunner, make_runner
 from depthstream.inference.speed import count_gflops, machine_description, synchronize
 from depthstream.inference.streaming import Streamer
 from depthstream.models.depth_net import (
@@ -294,6 +301,64 @@ def print_tables(rows: list[tuple[str, float, Item]], checks: list[tuple[str, It
                   f"{statistics.median(cell.times):.1f}) | {s - p:+.1f} ms ({100 * (s / p - 1):+.1f}%) |")
 
 
+PROFILE_GROUPS = (
+    "encoder", "recurrent convolutions", "recurrent gates, attention, history", "state inputs/outputs",
+    "decoder", "image input, depth output",
+)
+
+
+def profile_group(name: str, kind: str) -> str:
+    """The :data:`PROFILE_GROUPS` entry of an OpenVINO node (by its name, which keeps the ONNX scope)."""
+    if "state_in" in name or "state_out" in name:
+        return "state inputs/outputs"
+    if "/bottleneck/" in name:
+        return "recurrent convolutions" if kind.startswith("Convolution") else "recurrent gates, attention, history"
+    if "/encoder/" in name:
+        return "encoder"
+    if "/decoder/" in name:
+        return "decoder"
+    return "image input, depth output"
+
+
+def profile_rows(rows: list[str], height: int, width: int, frames: int, threads: int) -> None:
+    """OpenVINO's per-node profile (``PERF_COUNT``) of each row on the default graph backend,
+    grouped (:func:`profile_group`): per node the median over ``frames`` frames (state carried,
+    rows interleaved frame by frame), summed per group, and the same for every kernel type."""
+    image = torch.rand(1, 3, height, width, generator=torch.Generator().manual_seed(0))
+    runners, carried, samples = {}, {}, {}
+    for row in rows:
+        torch.manual_seed(0)
+        runners[row] = GraphRunner(build_depth_net(row_model_config(row)).eval(), "openvino", "auto",
+                                   threads=threads, profile=True)
+        carried[row], samples[row] = runners[row](image)["state"], {}
+    for frame in range(frames + 3):
+        for row in rows if frame % 2 else rows[::-1]:
+            carried[row] = runners[row](image, carried[row])["state"]
+            for name, (kind, ms) in runners[row].profile_ms(image.shape).items():
+                if frame >= 3:
+                    samples[row].setdefault((name, kind), []).append(ms)
+    totals = {row: {} for row in rows}
+    kinds = {row: {} for row in rows}
+    for row in rows:
+        for (name, kind), values in samples[row].items():
+            ms = statistics.median(values)
+            group = profile_group(name, kind)
+            totals[row][group] = totals[row].get(group, 0.0) + ms
+            kinds[row][kind] = kinds[row].get(kind, 0.0) + ms
+    print(f"\n## OpenVINO per-node profile ({runners[rows[0]].mode}, {threads} threads), ms per frame, "
+          f"median over {frames} frames per node\n")
+    print("| group | " + " | ".join(rows) + " |")
+    print("|---|" + "---:|" * len(rows))
+    for group in PROFILE_GROUPS:
+        print(f"| {group} | " + " | ".join(f"{totals[row].get(group, 0.0):.2f}" for row in rows) + " |")
+    print("| **sum of nodes** | " + " | ".join(f"**{sum(totals[row].values()):.2f}**" for row in rows) + " |")
+    top = sorted(set().union(*kinds.values()), key=lambda k: -max(kinds[row].get(k, 0.0) for row in rows))[:12]
+    print("\n| kernel | " + " | ".join(rows) + " |")
+    print("|---|" + "---:|" * len(rows))
+    for kind in top:
+        print(f"| {kind} | " + " | ".join(f"{kinds[row].get(kind, 0.0):.2f}" for row in rows) + " |")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
@@ -312,10 +377,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--extra", action="store_true", help="also time attention at 128/256 and 512/512 channels"
     )
+    parser.add_argument(
+        "--profile", type=int, default=0, metavar="FRAMES",
+        help="instead of timing: OpenVINO's per-node profile of the baseline and the attention rows over FRAMES frames",
+    )
     args = parser.parse_args(argv)
     device = torch.device(args.device)
     threads = [int(t) for t in args.threads.split(",") if t.strip()]
     torch.set_flush_denormal(True)
+    if args.profile:
+        torch.set_num_threads(threads[-1] or torch.get_num_threads())
+        print(machine_description(device))
+        profile_rows(["Baseline", "convGRU", "convGRU + Attention", "convLSTM + Attention"],
+                     args.height, args.width, args.profile, torch.get_num_threads())
+        print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
+        return 0
     for n in threads:
         if n > 0:
             torch.set_num_threads(n)

@@ -62,3 +62,18 @@ def test_profile_names_the_recurrent_nodes_and_is_refused_without_perf_count(tmp
     convs = [n for n, k in kinds.items() if "bottleneck/cells" in n and k.startswith("Convolution")]
     assert len(convs) >= 2 * 3  # the 3 convolutions of each of the 2 ConvGRU layers (possibly split by OpenVINO)
     assert all(ms >= 0 for _, ms in profile.values()) and sum(ms for _, ms in profile.values()) > 0
+
+
+def test_recurrent_speed_profile_groups_follow_the_onnx_scopes():
+    from bench_scripts import load_benchmark
+
+    bench = load_benchmark("recurrent_speed.py")
+    group = bench.profile_group
+    assert group("/model/encoder/layer4/layer4.1/conv2/Conv/WithoutBiases", "Convolution/brgconv") == "encoder"
+    assert group("/model/bottleneck/cells.0/conv_x/Conv/WithoutBiases", "Convolution/brgconv") == "recurrent convolutions"
+    assert group("/model/bottleneck/MatMul_1", "MatMul/brgemm") == "recurrent gates, attention, history"
+    # a convert in front of the bottleneck is charged to the state I/O, not to the block's maths
+    assert group("state_in_2_f32_bf16_/model/bottleneck/Reshape", "Reorder/jit") == "state inputs/outputs"
+    assert group("/model/decoder/Concat_11", "Concat/ref") == "decoder"
+    assert group("Multiply_63882", "MulAdd/jit") == "image input, depth output"
+    assert {group(n, "x") for n in ("/model/encoder/a", "/model/decoder/b", "state_out_0")} <= set(bench.PROFILE_GROUPS)
