@@ -64,10 +64,16 @@ def test_profile_names_the_recurrent_nodes_and_is_refused_without_perf_count(tmp
     assert all(ms >= 0 for _, ms in profile.values()) and sum(ms for _, ms in profile.values()) > 0
 
 
-def test_recurrent_speed_profile_groups_follow_the_onnx_scopes():
-    from bench_scripts import load_benchmark
+def test_recurrent_speed_profile_groups_follow_the_onnx_scopes(monkeypatch):
+    import importlib.util
+    import sys
 
-    bench = load_benchmark("recurrent_speed.py")
+    from bench_scripts import REPO
+
+    spec = importlib.util.spec_from_file_location("recurrent_speed", REPO / "benchmarks" / "recurrent_speed.py")
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "recurrent_speed", bench)  # its dataclasses look their module up
+    spec.loader.exec_module(bench)
     group = bench.profile_group
     assert group("/model/encoder/layer4/layer4.1/conv2/Conv/WithoutBiases", "Convolution/brgconv") == "encoder"
     assert group("/model/bottleneck/cells.0/conv_x/Conv/WithoutBiases", "Convolution/brgconv") == "recurrent convolutions"
