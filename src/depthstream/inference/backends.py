@@ -9,7 +9,8 @@ so :class:`~depthstream.inference.predictor.DepthPredictor`, ``Streamer``, ``pre
   bf16 autocast on CPUs with native bf16, fp16 on CUDA); also gives ``"disp"``.
 * ``"onnxruntime"``: the exported ONNX graph (:func:`~depthstream.inference.export.export_onnx`)
   on ONNX Runtime's CPU provider, fp32.
-* ``"openvino"``: the same graph compiled by OpenVINO for the CPU, with
+* ``"openvino"``: the same graph compiled by OpenVINO for the CPU as a static graph per input
+  shape (:func:`static_openvino_model`), with
   ``INFERENCE_PRECISION_HINT=bf16`` on CPUs with native bf16 (AVX512-BF16 / AMX) and
   ``f32`` otherwise (``precision="fp32"`` forces f32).
 * ``"auto"`` (the default): CUDA models → ``torch``; CPU models → ``openvino`` when it is
