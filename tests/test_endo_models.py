@@ -294,3 +294,24 @@ def test_calibrate_brightness_adds_masked_upsampled_flow_to_target():
     assert torch.allclose(out[..., 1:], torch.full((1, 3, 4, 3), 0.7))
     assert torch.allclose(out[..., 0], target[..., 0])
     assert calibrate_brightness(target, torch.full((1, 3, 4, 4), 0.9)).max() == 1.0  # clipped
+
+
+def test_second_cpu_recipe_departs_from_the_first_in_levels_and_schedule_only():
+    # configs/endo_recipe_cpu4.yaml (docs/endoscopy.md, "The full model (ID 4)"): AF-SfMLearner's
+    # 4 decoder levels with k_i = 1/4 (the paper's fifth level is 4x6 pixels at 64x96 and its
+    # appearance flow saturates) and the paper's schedule (x0.1 after 10 epochs); all else is
+    # the first recipe's
+    import dataclasses
+    from pathlib import Path
+
+    from depthstream.config import load_config
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    first = load_config(configs / "endo_recipe_cpu.yaml")
+    full = load_config(configs / "endo_full.yaml")
+    second = load_config(configs / "endo_recipe_cpu4.yaml")
+    assert second.objective == dataclasses.replace(first.objective, level_weights=[])
+    assert second.model == dataclasses.replace(first.model, num_scales=4)
+    assert second.optim == full.optim and (second.optim.step_start, second.optim.lr_decay) == (10, 0.1)
+    assert second.data == first.data
+    assert (second.train.epochs, second.train.batch_size) == (16, first.train.batch_size)
