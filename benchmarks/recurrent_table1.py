@@ -80,6 +80,8 @@ ROWS: list[tuple[str, str, float]] = [
     ("convgru_weights_mod2", "convGRU + weights + mod. 2", 4.211),
     ("convgru_weights_mod3", "convGRU + weights + mod. 3", 4.196),
     ("convgru_weights_mod3_elu", "convGRU + weights + mod. 3 + ELU", 4.104),
+    # not in the paper (no paper RMSE): mod. 3 with a residual start (Z_t + zero-initialised 1x1 conv)
+    ("convgru_weights_mod3_residual", "convGRU + weights + mod. 3, residual start", float("nan")),
 ]
 # the table's columns: (metrics.json key, header), the paper's Table 2 order
 COLUMNS = [
@@ -210,7 +212,8 @@ def format_table(records: list[dict], header: str) -> str:
         name, paper = names[rec["row"]]
         m = rec["metrics"]
         values = " | ".join(f"{m[k]:.3f}" for k, _ in COLUMNS)
-        lines.append(f"| {name} | {values} | {paper:.3f} | {rec['train_seconds']:.0f} |")
+        paper_rmse = "-" if paper != paper else f"{paper:.3f}"  # nan: a row the paper does not have
+        lines.append(f"| {name} | {values} | {paper_rmse} | {rec['train_seconds']:.0f} |")
     return "\n".join(lines)
 
 

@@ -336,6 +336,7 @@ class RecurrentArgs:
     learnable_h0: bool = False
     h0_size: list[int] | None = None
     h0_trainable: bool = True
+    residual: bool = False  # decoder gets Z_t + zero-initialised 1x1 conv(output): starts as the baseline
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """Running a depth network over a clip of consecutive frames, carrying its state.
 
-Used by training (recurrent models learn on 10-frame clips) and by streaming inference,
-so both run the very same loop.
+:func:`forward_clip` is the frame-after-frame loop streaming inference must equal;
+:func:`forward_clip_batched` gives the same result with the per-frame parts (encoder,
+decoder) run once over the whole clip: what training on 10-frame clips runs.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+
+from depthstream.geometry.depth import disp_to_depth
 
 
 def forward_clip(
@@ -39,3 +42,47 @@ def forward_clip(
         outputs.append(out)
     depths = torch.stack([o["depth"] for o in outputs], dim=1)
     return depths, outputs, state
+
+
+def _split_clip(x: Tensor, batch: int) -> Tensor:
+    """``(B·T, ...)`` → ``(B, T, ...)`` (the inverse of ``flatten(0, 1)``)."""
+    return x.reshape(batch, -1, *x.shape[1:])
+
+
+def forward_clip_batched(
+    model: nn.Module, clip: Tensor, state: Any = None
+) -> tuple[Tensor, list[dict[str, Any]], Any]:
+    """:func:`forward_clip` with the per-frame parts run once over all ``B·T`` frames of the clip.
+
+    Only the bottleneck is recurrent: the encoder and the decoder see one frame at a time
+    and are run here on the clip flattened to ``(B·T, 3, H, W)``, the bottleneck frame after
+    frame in between, carrying its state. In eval mode this is :func:`forward_clip`'s
+    result (same numbers up to float rounding). In train mode the encoder's batch norm
+    normalises over the ``B·T`` frames, as the per-frame baseline does over its frame batch,
+    instead of over the ``B`` frames of one time step (a single frame at one clip per batch:
+    statistics of one image, far from the running statistics the evaluation uses).
+
+    Args:
+        model: a ``DepthNet`` (``encoder``, ``bottleneck(features, state)``, ``decoder``,
+            ``min_depth``, ``max_depth``).
+        clip: ``(B, T, 3, H, W)`` frames in [0, 1], oldest first.
+        state: the state before the first frame; ``None`` starts a new sequence.
+
+    Returns:
+        ``(depths (B, T, 1, H, W), outputs, final_state)`` as :func:`forward_clip`;
+        ``outputs[t]["disp"]`` are views of the clip's maps.
+    """
+    if clip.dim() != 5 or clip.shape[2] != 3:
+        raise ValueError(f"clip must have shape (B, T, 3, H, W), got {tuple(clip.shape)}.")
+    b, steps = clip.shape[:2]
+    features = [_split_clip(f, b) for f in model.encoder(clip.flatten(0, 1))]
+    deepest, states = [], []
+    for t in range(steps):
+        out, state = model.bottleneck([f[:, t] for f in features], state)
+        deepest.append(out[-1])
+        states.append(state)
+    levels = [f.flatten(0, 1) for f in features[:-1]] + [torch.stack(deepest, dim=1).flatten(0, 1)]
+    disp = [_split_clip(d, b) for d in model.decoder(levels)]
+    _, depth = disp_to_depth(disp[0][:, :, :1].float(), model.min_depth, model.max_depth)
+    outputs = [{"disp": [d[:, t] for d in disp], "depth": depth[:, t], "state": states[t]} for t in range(steps)]
+    return depth, outputs, state

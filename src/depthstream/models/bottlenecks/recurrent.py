@@ -324,6 +324,12 @@ class RecurrentBottleneck(nn.Module):
     ``(C, 1, 1)`` broadcast over every position when ``h0_size`` is None (works at any
     resolution), else ``(C, h0_size[0], h0_size[1])`` (e.g. ``[6, 20]`` at 192x640), which
     then requires the deepest feature to have that size.
+
+    ``residual`` (a departure from eqs. 7 and 12, which feed the output above to the decoder
+    directly; off by default): the decoder gets ``Z_t + P(output)`` with ``P`` a 1x1
+    convolution to ``C_in`` channels initialised at zero, so a network preloaded from the
+    per-frame baseline ("+ weights") starts *as* the baseline and the recurrent block's
+    contribution is learnt from there.
     """
 
     stateful = True
@@ -341,6 +347,7 @@ class RecurrentBottleneck(nn.Module):
         learnable_h0: bool = False,
         h0_size: list[int] | None = None,
         h0_trainable: bool = True,
+        residual: bool = False,
     ):
         super().__init__()
         num_layers, widths = _checked_arguments(
@@ -372,6 +379,12 @@ class RecurrentBottleneck(nn.Module):
         )
         self.fusion = TemporalFusion(hidden) if modification == "fusion" else None
         deepest = 2 * hidden if modification in ("concat", "attention") else hidden
+        # residual (not in the paper): Z_t + a zero-initialised 1x1 conv of the output above
+        self.residual = nn.Conv2d(deepest, in_channels[-1], kernel_size=1) if residual else None
+        if self.residual is not None:
+            nn.init.zeros_(self.residual.weight)
+            nn.init.zeros_(self.residual.bias)
+            deepest = in_channels[-1]
         self.out_channels = list(in_channels[:-1]) + [deepest]
 
         self._num_cell_states = num_layers * (2 if cell == "convlstm" else 1)
@@ -492,6 +505,8 @@ class RecurrentBottleneck(nn.Module):
                 push_history(past_h2, h2),
                 push_history(valid, torch.ones_like(valid[:, 0])),
             ]
+        if self.residual is not None:
+            out = z + self.residual(out)
         return list(features[:-1]) + [out], tuple(new_state)
 
 
