@@ -262,3 +262,76 @@ def test_cli_online_evaluation_scores_every_test_frame_carrying_the_state(data, 
     # an evaluation that restarts the state at every frame fails the equality
     change = max(abs(carried[k] - fresh[k]) / abs(carried[k]) for k in ("abs_rel", "rmse", "rmse_log"))
     assert change > 1e-5, (carried, fresh)
+
+
+def _row_net(stem: str) -> torch.nn.Module:
+    """The network of a Table 1 row's config, freshly initialised (no preloading)."""
+    import dataclasses
+
+    from depthstream.models.depth_net import build_depth_net
+
+    cfg = load_config(CONFIGS / f"{stem}.yaml").model
+    return build_depth_net(dataclasses.replace(cfg, init_from=None))
+
+
+def test_clip_training_normalises_over_every_frame_of_the_clip_as_the_baseline_over_its_batch():
+    # One clip of 4 frames at batch 1 (the Table 1 runner's --clip-batch 1): the encoder's batch
+    # norm must see the clip's 4 frames together, as the per-frame baseline sees its frame batch,
+    # not 4 single frames one after the other (statistics of one image each).
+    from depthstream.models.sequence import forward_clip, forward_clip_batched
+    from depthstream.training.supervised import forward_frames
+
+    torch.manual_seed(0)
+    net = _row_net("convgru_weights_mod3").train()
+    reference = _row_net("convgru_weights_mod3").train()
+    reference.load_state_dict(net.state_dict())
+    clip = torch.rand(1, 4, 3, H, W, generator=torch.Generator().manual_seed(3))
+    out = forward_frames(net, clip)
+    reference.encoder(clip.flatten(0, 1))  # the baseline's forward of the same 4 frames as one batch
+    norms = [(a, b) for a, b in zip(net.encoder.modules(), reference.encoder.modules(), strict=True)
+             if isinstance(a, torch.nn.BatchNorm2d)]
+    assert norms
+    for ours, baseline_like in norms:
+        torch.testing.assert_close(ours.running_mean, baseline_like.running_mean, atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(ours.running_var, baseline_like.running_var, atol=1e-6, rtol=1e-5)
+    assert out["depth"].shape == (4, 1, H, W)
+    # in eval mode the batched clip forward is the frame-by-frame loop streaming must equal
+    net.eval()
+    with torch.no_grad():
+        looped, _, loop_state = forward_clip(net, clip)
+        batched, _, batch_state = forward_clip_batched(net, clip)
+    torch.testing.assert_close(batched, looped, atol=1e-5, rtol=0)
+    for a, b in zip(batch_state, loop_state, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
+
+
+def test_residual_start_makes_plus_weights_begin_as_the_baseline():
+    # "+ weights" with model.bottleneck_args.residual: the decoder input is Z_t + P(H2_t ⊕ u_t) with
+    # P zero at initialisation, so on every frame of a clip the preloaded network predicts exactly
+    # the baseline's depth; the paper's form (eq. 12) feeds the preloaded decoder H2_t ⊕ u_t,
+    # nothing like the ResNet features Z_t it was trained on.
+    from depthstream.models.preload import preload_weights
+    from depthstream.models.sequence import forward_clip
+
+    torch.manual_seed(0)
+    baseline_net = _row_net("baseline").eval()
+    clip = torch.rand(2, 3, 3, H, W, generator=torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        expected = torch.stack([baseline_net(clip[:, t])["depth"] for t in range(3)], dim=1)
+        z = baseline_net.encoder(clip[:, 0])[-1]
+    inputs = {}
+    for stem in ("convgru_weights_mod3_residual", "convgru_weights_mod3"):
+        net = _row_net(stem).eval()
+        preload_weights(net, {"model": baseline_net.state_dict()})
+        with torch.no_grad():
+            depths, _, _ = forward_clip(net, clip)
+            inputs[stem] = net.bottleneck(net.encoder(clip[:, 0]), None)[0][-1]
+        if stem == "convgru_weights_mod3_residual":
+            torch.testing.assert_close(depths, expected, atol=1e-6, rtol=0)
+    torch.testing.assert_close(inputs["convgru_weights_mod3_residual"], z, atol=0, rtol=0)
+    paper_form = inputs["convgru_weights_mod3"]
+    assert paper_form.shape == z.shape and float((paper_form - z).abs().mean() / z.abs().mean()) > 0.5
+    # the projection gets a gradient at the first step, so the recurrent block can leave the start
+    net = _row_net("convgru_weights_mod3_residual").train()
+    forward_clip(net, clip)[0].mean().backward()
+    assert float(net.bottleneck.residual.weight.grad.abs().sum()) > 0
