@@ -182,13 +182,16 @@ def run_row(
         if baseline_ckpt is None:
             raise ValueError(f"row '{stem}' preloads the baseline: run the 'baseline' row first.")
         overrides.append(f"model.init_from={baseline_ckpt}")
+    finetune = [f"optim.lr={args.finetune_lr}"] if args.finetune_lr is not None else []
+    if cfg.model.init_from:
+        overrides += finetune  # stage 1 of a "+ weights" row starts from the trained baseline
     t0 = time.time()
     train_experiment(load_config(config, overrides))
     seconds = bench.train_seconds(run_dir)
     final = run_dir / "best.pt"
     if stage2 > 0:
         stage2_dir = runs / f"{stem}_stage2"
-        train_stage2(load_config(config, overrides + stage2_overrides(final, stage2_dir, stage2)))
+        train_stage2(load_config(config, overrides + stage2_overrides(final, stage2_dir, stage2) + finetune))
         seconds += bench.train_seconds(stage2_dir)
         _tidy(run_dir, keep_best=args.keep_checkpoints)
         final = stage2_dir / "best.pt"
@@ -217,6 +220,13 @@ def format_table(records: list[dict], header: str) -> str:
     return "\n".join(lines)
 
 
+def finetune_lr(stem: str, args: argparse.Namespace) -> float | None:
+    """The ``--finetune-lr`` a row trains some stage with (None: every stage at ``--lr``)."""
+    cfg = load_config(CONFIGS / f"{stem}.yaml")
+    uses = cfg.model.init_from or (cfg.data.sequence_length > 1 and args.stage2_epochs > 0)
+    return args.finetune_lr if uses else None
+
+
 def train_rows(stems: list[str], args: argparse.Namespace, common: list[str], data_root: Path,
                settings: dict, tag: str, t0: float) -> list[dict]:
     """Train (or read from the cache) every row of ``stems`` with one training seed; their records.
@@ -234,7 +244,8 @@ def train_rows(stems: list[str], args: argparse.Namespace, common: list[str], da
         network = _network_args(stem)
         # a record from before the network check has no "network"; one whose config has since
         # changed the network (e.g. its widths) is retrained
-        record = bench.cached_record(cached, args.fresh, settings, network=network)
+        also = {"network": network, **({"finetune_lr": finetune_lr(stem, args)} if stem != "baseline" else {})}
+        record = bench.cached_record(cached, args.fresh, settings, **also)
         if record is not None:
             records.append(record)
             continue
@@ -242,7 +253,7 @@ def train_rows(stems: list[str], args: argparse.Namespace, common: list[str], da
         sys.stdout.flush()
         record = run_row(stem, args, common, data_root, baseline_ckpt if baseline_ckpt.is_file() else None, tag)
         record["settings"] = settings
-        record["network"] = network
+        record.update(also)
         cached.write_text(json.dumps(record, indent=2))
         print(f"{stem} {tag}: RMSE {record['metrics']['rmse']:.3f}, abs_rel {record['metrics']['abs_rel']:.3f} "
               f"({record['train_seconds']:.0f} s training)")
@@ -309,6 +320,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clip-batch", type=int, default=6, help="clips per batch (paper: 6)")
     parser.add_argument("--frame-batch", type=int, default=24, help="baseline frames per batch (paper: 24)")
     parser.add_argument("--lr", type=float, default=None, help="learning rate of every row (default: the configs' 1e-4)")
+    parser.add_argument("--finetune-lr", type=float, default=None,
+                        help="learning rate of the stages that start from a trained network (stage 1 of the "
+                             "'+ weights' rows, stage 2 of every recurrent row); default: --lr, as the paper. "
+                             "A fresh Adam at the from-scratch rate kicks a converged network far off in its "
+                             "first steps (docs/recurrent.md)")
     parser.add_argument("--rows", default="", help="comma-separated config stems (default: every row)")
     bench.add_run_options(parser)
     args = parser.parse_args(argv)
@@ -363,7 +379,9 @@ def print_tables(args: argparse.Namespace, spec: dict, data_root: Path, per_seed
         f"test {sizes['test']}; dense proj_depth GT; online evaluation over the complete test sequence, "
         f"{test_frames} frames scored, Garg crop, 80 m cap).",
         f"Budget per row: {args.epochs} epochs (recurrent rows: {args.epochs - args.stage2_epochs} with a learnable h0 "
-        f"+ {args.stage2_epochs} with it frozen), Adam {args.lr or 1e-4:g} x 0.96/epoch; baseline batch {args.frame_batch} frames, "
+        f"+ {args.stage2_epochs} with it frozen), Adam {args.lr or 1e-4:g} x 0.96/epoch"
+        f"{f' (stages from a trained network: {args.finetune_lr:g})' if args.finetune_lr is not None else ''}; "
+        f"baseline batch {args.frame_batch} frames, "
         f"recurrent batch {args.clip_batch} clips of {args.clip_length} frames; ImageNet weights: none.",
         f"Machine: {machine}. Total wall time {wall:.0f} s.",
     ])

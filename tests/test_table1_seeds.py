@@ -42,3 +42,29 @@ def test_train_seeds_must_be_distinct_integers():
     for bad in ("0,x", "1,1"):
         with pytest.raises(SystemExit):
             table1.parse_seeds(parser, bad)
+
+
+def _trained_lrs(monkeypatch, tmp_path, stem: str, finetune_lr: float | None) -> list[float]:
+    """The optim.lr of every stage ``run_row`` trains for row ``stem`` (training and evaluation faked)."""
+    from pathlib import Path
+
+    seen: list[float] = []
+    monkeypatch.setattr(table1, "train_experiment", lambda cfg: seen.append(cfg.optim.lr) or Path(cfg.train.out_dir))
+    monkeypatch.setattr(table1.bench, "train_seconds", lambda run_dir: 1.0)
+    monkeypatch.setattr(table1, "evaluate_online_cli", lambda *a: {"rmse": 1.0})
+    args = argparse.Namespace(out=str(tmp_path), epochs=4, stage2_epochs=2, clip_length=4, clip_batch=1,
+                              frame_batch=2, finetune_lr=finetune_lr, keep_checkpoints=False, device="cpu")
+    table1.run_row(stem, args, ["optim.lr=0.0003"], tmp_path / "data", tmp_path / "baseline" / "best.pt")
+    return seen
+
+
+def test_finetune_lr_sets_the_rate_of_every_stage_that_starts_from_a_trained_network(monkeypatch, tmp_path):
+    # "+ weights": stage 1 starts from the baseline's checkpoint, stage 2 from stage 1's; a fresh Adam at the
+    # from-scratch rate kicks such a network far off in its first steps. --finetune-lr sets both stages'
+    # rate; without it every stage runs at --lr (the paper's one learning rate), and the baseline always does.
+    row = "convgru_weights_mod3_residual"
+    assert _trained_lrs(monkeypatch, tmp_path, row, 3e-5) == [3e-5, 3e-5]
+    assert _trained_lrs(monkeypatch, tmp_path, row, None) == [3e-4, 3e-4]
+    assert _trained_lrs(monkeypatch, tmp_path, "baseline", 3e-5) == [3e-4]
+    assert _trained_lrs(monkeypatch, tmp_path, "convgru", 3e-5) == [3e-4, 3e-5]  # from scratch: stage 2 only
+    assert table1.finetune_lr("baseline", argparse.Namespace(finetune_lr=3e-5, stage2_epochs=2)) is None
