@@ -43,6 +43,8 @@ Usage::
     python benchmarks/recurrent_table1.py --epochs 10 --rows baseline,convgru,convgru_weights_mod3_elu
     python benchmarks/recurrent_table1.py --height 192 --width 640 --device cuda
     python benchmarks/recurrent_table1.py --rows baseline,convgru_weights_mod3 --train-seeds 0,1,2
+    python benchmarks/recurrent_table1.py --rows baseline,convgru_weights_mod3_residual --finetune-lr 3e-5 \
+        --train-seeds 0,1,2                                       # docs/recurrent.md's fixed recipe
 """
 
 from __future__ import annotations
