@@ -416,3 +416,25 @@ def test_monodepth2_without_automask_finds_the_forward_motion():
     pred_t = torch.stack([T[:, :3, 3] for T in out["poses"]])  # (context, B, 3), t-1 then t+1
     cosine = F.cosine_similarity(pred_t, true_t, dim=-1)
     assert float(cosine.min()) > 0.9, cosine
+
+
+def test_monodepth2_drives20_recipe_is_the_nomask_recipe_on_monodepth2s_schedule():
+    # docs/monocular.md's 20-drive recipe departs from configs/monodepth2_recipe_nomask.yaml
+    # only in its length: monodepth2's trainer.py (StepLR(scheduler_step_size=15, 0.1) over
+    # num_epochs=20) keeps 1e-4 for 3/4 of the epochs and 1e-5 for the last quarter
+    from depthstream.training.trainer import lr_factor
+
+    cfg = load_config(CONFIGS / "monodepth2_recipe_drives20.yaml")
+    nomask = load_config(CONFIGS / "monodepth2_recipe_nomask.yaml")
+    assert (cfg.objective, cfg.model, cfg.data) == (nomask.objective, nomask.model, nomask.data)
+    assert cfg.objective.automasking is False and cfg.train.batch_size == nomask.train.batch_size
+    reference = torch.optim.SGD([nn.Parameter(torch.zeros(1))], lr=1e-4)
+    step = torch.optim.lr_scheduler.StepLR(reference, step_size=15, gamma=0.1)
+    monodepth2 = []
+    for _ in range(20):
+        monodepth2.append(reference.param_groups[0]["lr"])
+        reference.step()
+        step.step()
+    ours = [cfg.optim.lr * lr_factor(e, cfg.optim) for e in range(cfg.train.epochs)]
+    # each epoch at the learning rate monodepth2 has at the same fraction of its training
+    assert ours == pytest.approx([monodepth2[e * 20 // cfg.train.epochs] for e in range(cfg.train.epochs)])
