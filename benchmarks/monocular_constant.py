@@ -15,15 +15,16 @@ import platform
 from pathlib import Path
 
 
-def score_constant(root: Path, splits: tuple[str, ...] = ("val", "test")) -> dict:
-    """``{"depth": training median, split: metrics}`` of the median-scaled constant predictor."""
+def score_constant(root: Path, split_dir: Path | None = None, splits: tuple[str, ...] = ("val", "test")) -> dict:
+    """``{"depth": training median, split: metrics}`` of the median-scaled constant predictor
+    (``split_dir``: the folder of ``<split>_files.txt``, default ``root/splits``)."""
     from depthstream.config import EvalConfig
     from depthstream.data.formats import open_layout
     from depthstream.evaluation.baselines import constant_depth_fn, training_median_depth
     from depthstream.evaluation.runner import PROTOCOLS, evaluate_offline
 
     protocol = PROTOCOLS["eigen_benchmark"]
-    layout = open_layout("kitti_raw", root, depth_source=protocol["depth_source"])
+    layout = open_layout("kitti_raw", root, depth_source=protocol["depth_source"], split_dir=split_dir)
     out: dict = {}
     for split in splits:
         cfg = EvalConfig(crop=protocol["crop"], gt_mask=protocol["gt_mask"], median_scaling=True, split=split)
@@ -37,10 +38,12 @@ def score_constant(root: Path, splits: tuple[str, ...] = ("val", "test")) -> dic
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", required=True, type=Path, help="a `depthstream synth --scene driving` tree")
+    parser.add_argument("--split-dir", type=Path, default=None, help="folder of <split>_files.txt (default: DATA/splits)")
     args = parser.parse_args(argv)
-    if not (args.data / "splits" / "train_files.txt").is_file():
-        parser.error(f"'{args.data}' has no splits/train_files.txt: give a rendered KITTI raw tree.")
-    result = score_constant(args.data)
+    split_dir = args.split_dir or args.data / "splits"
+    if not (split_dir / "train_files.txt").is_file():
+        parser.error(f"'{split_dir}' has no train_files.txt: give a rendered KITTI raw tree (or --split-dir).")
+    result = score_constant(args.data, args.split_dir)
     print(f"constant depth {result['depth']:.2f} m (training median), median-scaled, eigen_benchmark protocol")
     print("| split | abs_rel | sq_rel | rmse | a1 |\n|---|---:|---:|---:|---:|")
     for split in ("val", "test"):
