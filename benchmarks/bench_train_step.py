@@ -46,6 +46,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import time
@@ -316,13 +317,48 @@ def speed_table(args: argparse.Namespace, device: torch.device) -> None:
               f"{b / statistics.median(t):.2f} | {ratio:.2f}× |")
 
 
-def loss_curve(args: argparse.Namespace, device: torch.device) -> None:
-    """The quickstart's first N losses in fp32 and with ``train.amp: auto`` (module docstring)."""
-    from depthstream.config import load_config
-    from depthstream.data.sequences import build_dataset
+def perturb_one_ulp(module: nn.Module, seed: int = 0) -> None:
+    """Move every float32 weight of ``module`` by one rounding step (one ulp), up or down at random."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in module.parameters():
+            up = torch.rand(p.shape, generator=g) < 0.5
+            p.copy_(torch.where(up, torch.nextafter(p, torch.full_like(p, math.inf)),
+                                torch.nextafter(p, torch.full_like(p, -math.inf))))
+
+
+def quickstart_curve(cfg, dataset, device: torch.device, steps: int, amp: object, perturb: bool) -> np.ndarray:
+    """The quickstart's first ``steps`` losses from seed 0's weights and fixed batches (``train.amp = amp``)."""
     from depthstream.models.depth_net import build_depth_net
     from depthstream.training.run import build_objective
     from depthstream.training.trainer import build_optimizer, resolve_amp, train_step
+
+    torch.manual_seed(0)
+    model, objective = build_depth_net(cfg.model).to(device).train(), build_objective(cfg)
+    modules = [model] + ([objective.to(device).train()] if isinstance(objective, nn.Module) else [])
+    amp_dtype, scaler, channels_last = resolve_amp(amp, device)
+    for i, module in enumerate(modules):
+        if perturb:
+            perturb_one_ulp(module, seed=i)
+        if channels_last:
+            module.to(memory_format=torch.channels_last)
+    optimizer = build_optimizer([p for m in modules for p in m.parameters()], cfg.optim)
+    losses = []
+    for step in range(steps):
+        torch.manual_seed(1000 + step)  # the same samples and augmentation draws in every run
+        order = torch.randperm(len(dataset))[: cfg.train.batch_size].tolist()
+        batch = torch.utils.data.default_collate([dataset[i] for i in order])
+        batch = {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
+        out, _ = train_step(model, objective, batch, optimizer, scaler, amp_dtype)
+        losses.append(float(out["loss"]))
+    return np.array(losses)
+
+
+def loss_curve(args: argparse.Namespace, device: torch.device) -> None:
+    """The quickstart's first N losses: fp32, fp32 one ulp off, ``train.amp: auto`` (module docstring)."""
+    from depthstream.config import load_config
+    from depthstream.data.sequences import build_dataset
+    from depthstream.training.trainer import resolve_amp
 
     data = Path(args.data)
     if not (data / "splits" / "train_files.txt").is_file():
@@ -332,35 +368,22 @@ def loss_curve(args: argparse.Namespace, device: torch.device) -> None:
         synthesize(scene="driving", out=data, progress=False, **QUICKSTART_DATA)
     cfg = load_config(ROOT / "configs" / "quickstart.yaml", [f"data.root={data}"])
     dataset = build_dataset(cfg.data, "train", train=True)
-    curves = {}
-    for amp in (False, "auto"):
-        torch.manual_seed(0)
-        model, objective = build_depth_net(cfg.model).to(device).train(), build_objective(cfg)
-        amp_dtype, scaler, channels_last = resolve_amp(amp, device)
-        if channels_last:
-            model.to(memory_format=torch.channels_last)
-        optimizer = build_optimizer(list(model.parameters()), cfg.optim)
-        losses = []
-        for step in range(args.loss_curve):
-            torch.manual_seed(1000 + step)  # the same samples and augmentation draws in both runs
-            order = torch.randperm(len(dataset))[: cfg.train.batch_size].tolist()
-            batch = torch.utils.data.default_collate([dataset[i] for i in order])
-            batch = {k: v.to(device) if isinstance(v, Tensor) else v for k, v in batch.items()}
-            out, _ = train_step(model, objective, batch, optimizer, scaler, amp_dtype)
-            losses.append(float(out["loss"]))
-        curves[amp] = np.array(losses)
-    rel = np.abs(curves["auto"] - curves[False]) / np.abs(curves[False])
+    n = args.loss_curve
+    ref = quickstart_curve(cfg, dataset, device, n, False, perturb=False)
+    runs = {"fp32, weights 1 ulp off": quickstart_curve(cfg, dataset, device, n, False, perturb=True),
+            f"amp auto ({resolve_amp('auto', device)[0]})": quickstart_curve(cfg, dataset, device, n, "auto", perturb=False)}
     print(machine_description(device))
-    print(f"\nquickstart ({cfg.data.height}x{cfg.data.width}, batch {cfg.train.batch_size}), first {args.loss_curve} steps, "
-          f"same initial weights and batches; amp auto = {resolve_amp('auto', device)[0]}\n")
-    print("| steps | fp32 loss (mean) | amp loss (mean) | max rel. diff | mean rel. diff | bf16 rounding |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for lo, hi in ((0, 1), (0, 10), (10, 25), (25, args.loss_curve), (0, args.loss_curve)):
-        if hi <= lo or hi > args.loss_curve:
-            continue
-        print(f"| {lo + 1}-{hi} | {curves[False][lo:hi].mean():.4f} | {curves['auto'][lo:hi].mean():.4f} | "
-              f"{rel[lo:hi].max():.2%} | {rel[lo:hi].mean():.2%} | {BF16_EPS:.2%} |")
-    print("\nper step (fp32, amp): " + ", ".join(f"{a:.4f}/{b:.4f}" for a, b in zip(curves[False], curves["auto"])))
+    print(f"\nquickstart ({cfg.data.height}x{cfg.data.width}, batch {cfg.train.batch_size}), first {n} steps, same "
+          f"batches; each run against plain fp32 (mean loss {ref.mean():.4f}); bf16 rounding {BF16_EPS:.2%}\n")
+    print("| run | steps | mean loss | max rel. diff | mean rel. diff |")
+    print("|---|---|---:|---:|---:|")
+    for name, curve in runs.items():
+        rel = np.abs(curve - ref) / np.abs(ref)
+        for lo, hi in ((0, 1), (0, 10), (10, 25), (25, n), (0, n)):
+            if lo < hi <= n:
+                print(f"| {name} | {lo + 1}-{hi} | {curve[lo:hi].mean():.4f} | {rel[lo:hi].max():.2%} | {rel[lo:hi].mean():.2%} |")
+    for name, curve in {"fp32": ref, **runs}.items():
+        print(f"\nper step, {name}: " + ", ".join(f"{x:.4f}" for x in curve))
 
 
 def main(argv: list[str] | None = None) -> int:

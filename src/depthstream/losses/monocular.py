@@ -40,7 +40,7 @@ from depthstream.losses.appearance import (
     masked_mean,
     residual_smoothness,
 )
-from depthstream.losses.photometric import photometric_error
+from depthstream.losses.photometric import photometric_error, photometric_errors, ssim_target
 from depthstream.losses.smoothness import edge_aware_smoothness
 
 
@@ -155,14 +155,15 @@ def monodepth2_loss(
         raise ValueError("monodepth2_loss needs at least one disparity scale.")
     size = tuple(target.shape[-2:])
     identity = None
+    stats = ssim_target(target) if alpha != 0 else None  # the target's SSIM half, once for all scales
     if automasking:
-        identity = torch.cat([photometric_error(src, target, alpha) for src in sources], dim=1)
+        identity = photometric_errors(sources, target, alpha, stats)
     out: dict[str, Tensor] = {}
     total = reproj_total = smooth_total = 0.0
     for s, disp in enumerate(disps):
         depth = full_resolution_depth(disp, size, min_depth, max_depth)
         warped = warp_sources(sources, depth, poses, K)
-        errors = torch.cat([photometric_error(w, target, alpha) for w in warped], dim=1)
+        errors = photometric_errors(warped, target, alpha, stats)
         if automasking:
             per_pixel, mask = automask(errors, identity, noise_std, generator)
             if s == 0:
