@@ -56,3 +56,52 @@ def test_amp_auto_step_keeps_the_first_loss_and_updates_like_fp32():
     moved = (steps[False].abs() > 1e-6) & (steps["auto"].abs() > 1e-6)
     agree = (steps[False][moved].sign() == steps["auto"][moved].sign()).float().mean()
     assert moved.float().mean() > 0.5 and agree > 0.9, (float(moved.float().mean()), float(agree))
+
+
+# ------------------------------------------------------------------ the fast photometric path
+
+
+def test_box_mean_is_avg_pool_forward_and_backward():
+    from depthstream.losses.photometric import box_mean_3x3
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 3, 9, 13, generator=g, requires_grad=True)
+    upstream = torch.randn(2, 3, 7, 11, generator=g)
+    (ref_grad,) = torch.autograd.grad(torch.nn.functional.avg_pool2d(x, 3, 1), x, upstream)
+    (grad,) = torch.autograd.grad(box_mean_3x3(x), x, upstream)
+    torch.testing.assert_close(box_mean_3x3(x), torch.nn.functional.avg_pool2d(x, 3, 1), atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(grad, ref_grad, atol=1e-6, rtol=1e-6)
+    assert torch.autograd.gradcheck(box_mean_3x3, torch.rand(1, 2, 5, 6, dtype=torch.float64, requires_grad=True))
+
+
+def test_batched_photometric_errors_equal_the_per_image_error():
+    from depthstream.losses.photometric import photometric_error, photometric_errors, ssim_target
+
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(2, 3, 12, 17, generator=g)
+    preds = [torch.rand(2, 3, 12, 17, generator=g, requires_grad=True) for _ in range(3)]
+    upstream = torch.rand(2, 3, 12, 17, generator=g)
+    for alpha in (0.85, 0.0):
+        ref = torch.cat([photometric_error(p, target, alpha) for p in preds], 1)
+        ref_grads = torch.autograd.grad(ref, preds, upstream)
+        for stats in (None, ssim_target(target)):
+            out = photometric_errors(preds, target, alpha, stats)
+            assert out.shape == (2, 3, 12, 17)
+            torch.testing.assert_close(out, ref, atol=2e-6, rtol=1e-6)  # float32 rounding
+            for grad, ref_grad in zip(torch.autograd.grad(out, preds, upstream), ref_grads):
+                torch.testing.assert_close(grad, ref_grad, atol=1e-5, rtol=1e-5)
+
+
+def test_fused_ssim_backward_is_the_derivative_and_a_differentiable_target_falls_back():
+    from depthstream.losses.photometric import _FusedSsim, photometric_error, photometric_errors, ssim_target
+
+    g = torch.Generator().manual_seed(1)
+    y = torch.rand(2, 3, 6, 7, dtype=torch.float64, generator=g)
+    st = ssim_target(y)
+    xp = torch.rand(3, 2, 3, 8, 9, dtype=torch.float64, generator=g, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda t: _FusedSsim.apply(t, st.padded, st.mu, st.mu_sq, st.sigma), xp)
+    target = torch.rand(1, 3, 6, 7, generator=g, requires_grad=True)
+    pred = torch.rand(1, 3, 6, 7, generator=g)
+    (grad,) = torch.autograd.grad(photometric_errors([pred], target).sum(), target)
+    (ref,) = torch.autograd.grad(photometric_error(pred, target).sum(), target)
+    torch.testing.assert_close(grad, ref)

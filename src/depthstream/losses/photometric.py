@@ -140,20 +140,54 @@ def photometric_errors(
 @float32_geometry
 def _photometric_errors(x: Tensor, target: Tensor, alpha: float, stats: SsimTarget | None) -> Tensor:
     """:func:`photometric_errors` on the stacked ``(S, B, C, H, W)`` images."""
+    if target.requires_grad:  # the fused SSIM differentiates the images only
+        return torch.cat([photometric_error(p, target, alpha) for p in x], 1)
     s, b, c, h, w = x.shape
     l1 = (x - target).abs().mean(2)
     if alpha == 0:
         return l1.transpose(0, 1)
     y = ssim_target(target) if stats is None else stats
-    c1, c2 = 0.01**2, 0.03**2
-    xp = F.pad(x.reshape(s * b, c, h, w), (1, 1, 1, 1), mode="reflect")
-    mu_x = box_mean_3x3(xp).reshape(s, b, c, h, w)
-    mu_x_sq = mu_x**2
-    sigma_x = box_mean_3x3(xp * xp).reshape(s, b, c, h, w) - mu_x_sq
-    xy = (xp.reshape(s, b, c, h + 2, w + 2) * y.padded).reshape(s * b, c, h + 2, w + 2)
-    mu_xy = mu_x * y.mu
-    sigma_xy = box_mean_3x3(xy).reshape(s, b, c, h, w) - mu_xy
-    numerator = (2 * mu_xy + c1) * (2 * sigma_xy + c2)
-    denominator = (mu_x_sq + y.mu_sq + c1) * (sigma_x + y.sigma + c2)
-    ssim = ((1 - numerator / denominator) / 2).clamp(0, 1).mean(2)
+    xp = F.pad(x.reshape(s * b, c, h, w), (1, 1, 1, 1), mode="reflect").reshape(s, b, c, h + 2, w + 2)
+    ssim = _FusedSsim.apply(xp, y.padded, y.mu, y.mu_sq, y.sigma).mean(2)
     return (alpha * ssim + (1 - alpha) * l1).transpose(0, 1)
+
+
+def _box_adjoint(grad: Tensor) -> Tensor:
+    """The gradient of ``_box_sum_3x3(x) / 9`` with respect to ``x``, given the output's ``grad``."""
+    return _box_sum_3x3(F.pad(grad / 9, (2, 2, 2, 2)))
+
+
+class _FusedSsim(torch.autograd.Function):
+    """:func:`ssim_dissimilarity` of padded images ``xp`` against a fixed target, with a
+    hand-derived backward (no graph of the ~30 intermediate maps; the gradient flows to ``xp``).
+
+    With ``m, e2, exy`` the window means of ``x, x², x·y``: ``a = 2 m μ_y + c1``,
+    ``b = 2 (exy − m μ_y) + c2``, ``c = m² + μ_y² + c1``, ``d = (e2 − m²) + σ_y² + c2``,
+    ``S = ab / (cd)``, output ``clamp((1 − S) / 2, 0, 1)``.
+    """
+
+    @staticmethod
+    def forward(ctx, xp: Tensor, yp: Tensor, mu_y: Tensor, mu_y_sq: Tensor, sigma_y: Tensor) -> Tensor:
+        c1, c2 = 0.01**2, 0.03**2
+        m = _box_sum_3x3(xp) / 9
+        m_sq, m_y = m * m, m * mu_y
+        a = 2 * m_y + c1
+        b = 2 * (_box_sum_3x3(xp * yp) / 9 - m_y) + c2
+        c = m_sq + mu_y_sq + c1
+        d = (_box_sum_3x3(xp * xp) / 9 - m_sq) + sigma_y + c2
+        ssim = a * b / (c * d)
+        half = (1 - ssim) / 2
+        ctx.save_for_backward(xp, yp, m, mu_y, a, b, c, d, ssim, half)
+        return half.clamp(0, 1)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
+        xp, yp, m, mu_y, a, b, c, d, ssim, half = ctx.saved_tensors
+        g_s = grad * ((half >= 0) & (half <= 1)) * -0.5  # d out / d S (clamp passes its bounds)
+        q = g_s / (c * d)
+        g_a, g_b = q * b, q * a
+        g_c, g_d = -g_s * ssim / c, -g_s * ssim / d
+        g_m = 2 * (mu_y * (g_a - g_b) + m * (g_c - g_d))
+        grad_x = _box_adjoint(g_m) + 2 * xp * _box_adjoint(g_d) + 2 * yp * _box_adjoint(g_b)
+        return grad_x, None, None, None, None
