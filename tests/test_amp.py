@@ -93,7 +93,12 @@ def test_batched_photometric_errors_equal_the_per_image_error():
 
 
 def test_fused_ssim_backward_is_the_derivative_and_a_differentiable_target_falls_back():
-    from depthstream.losses.photometric import _FusedSsim, photometric_error, photometric_errors, ssim_target
+    from depthstream.losses.photometric import (
+        _FusedSsim,
+        photometric_error,
+        photometric_errors,
+        ssim_target,
+    )
 
     g = torch.Generator().manual_seed(1)
     y = torch.rand(2, 3, 6, 7, dtype=torch.float64, generator=g)

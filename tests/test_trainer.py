@@ -126,7 +126,7 @@ def _ddp_bn_worker(rank, world, port, out_dir):
     for sync in ("true", "false"):
         cfg = load_config(None, [f"train.out_dir={out_dir}/{sync}", "train.epochs=1", "train.batch_size=4", "train.device=cpu",
                                  "train.progress=false", "optim.lr=0.05", "train.seed=3", "train.max_steps_per_epoch=2",
-                                 f"train.sync_batchnorm={sync}"])
+                                 f"train.sync_batchnorm={sync}", "train.amp=false"])  # compared to fp32 rounding
         model = _bn_model()
         fit(cfg, model, Mse(), NoisyPairs(16))
         if rank == 0:
@@ -145,7 +145,8 @@ def test_two_process_ddp_with_batchnorm_equals_one_process_only_with_sync_batchn
         p.join(timeout=240)
         assert p.exitcode == 0
     cfg = load_config(None, [f"train.out_dir={tmp_path / 'single'}", "train.epochs=1", "train.batch_size=8", "train.device=cpu",
-                             "train.progress=false", "optim.lr=0.05", "train.seed=3", "train.max_steps_per_epoch=2"])
+                             "train.progress=false", "optim.lr=0.05", "train.seed=3", "train.max_steps_per_epoch=2",
+                             "train.amp=false"])
     model = _bn_model()
     fit(cfg, model, Mse(), NoisyPairs(16))
     single = model.state_dict()

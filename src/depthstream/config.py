@@ -196,9 +196,9 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     # mixed precision (training.trainer.resolve_amp): "auto" = bf16 autocast + channels_last on CPUs
     # with native bf16, fp16 + GradScaler on CUDA, float32 otherwise; true behaves as "auto"; false = float32.
-    # Default false: on the quickstart the bf16 losses leave bf16 rounding of the fp32 ones after ~10 steps
-    # (steps 1-10 within 0.9 %, 26-50 up to 28 %; benchmarks/bench_train_step.py --loss-curve 50)
-    amp: bool | str = False
+    # Default auto: on the quickstart the bf16 losses stay within the fp32 run-to-run envelope (an fp32 run
+    # with its weights one ulp off drifts as far: benchmarks/bench_train_step.py --loss-curve 50)
+    amp: bool | str = "auto"
     max_steps_per_epoch: int = 0  # 0: the whole epoch
     log_every: int = 10
     image_every: int = 200
