@@ -54,8 +54,9 @@ and the whole amp step 1/1.3 of its time with the per-source error (1 thread, 3 
 rounds, load 6-7). Table, ``--rounds 2 --threads 1`` at load average 6-7 (the 2-thread run at
 load 8-9 was meaningless: 85 s/step for monodepth2, every variant starved in OpenMP barriers):
 monodepth2 32.4 s/step (0.12 images/s), depthstream fp32 28.7 s (1.14x), amp auto 13.9 s
-(0.29 images/s, 2.33x monodepth2): the 2x goal is met at 1 thread; the quiet 2-thread figure
-is the integrator's rerun of ``--rounds 3 --threads 2``. The remaining profile (1 thread): the
+(0.29 images/s, 2.33x monodepth2): the 2x goal is met at 1 thread. ``--rounds 3 --threads 2``
+at load 3.6 (noisy: monodepth2 4.0-24 s per round): fp32 1.03x, amp auto 2.52x (per-round
+median; the least-contended round 3.99 s against 1.58 s). The remaining profile (1 thread): the
 convolutions' backward 16 %, elementwise add / mul / div 29 % (the warp, the smoothness, the
 fused SSIM's maps, batch norm), ``copy_`` 7.5 % (1500 calls: autocast's bf16 weight copies
 and layout conversions), convolutions forward 6 %.
