@@ -437,21 +437,7 @@ def test_open3d_scalable_volume_agrees(sphere_views):
         sdf_trunc=4 * VOXEL,
         color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
     )
-    intr = o3d.camera.PinholeCameraIntrinsic(
-        W, H, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-    )
-    for d, T in zip(depths, poses, strict=True):
-        ours.integrate(d, K, T)
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.zeros((H, W, 3), np.uint8)),
-            o3d.geometry.Image(np.ascontiguousarray(d.numpy().astype(np.float32))),
-            depth_scale=1.0,
-            depth_trunc=1e6,
-            convert_rgb_to_intensity=False,
-        )
-        theirs.integrate(rgbd, intr, np.linalg.inv(T.numpy()))
-    verts, _, _ = ours.extract_mesh()
-    ref = np.asarray(theirs.extract_triangle_mesh().vertices)
+    verts, ref = _fuse_both(o3d, ours, theirs, depths, poses)
     chamfer, _ = vertex_chamfer(verts, ref)
     assert chamfer < 0.05 * VOXEL
     assert abs(len(verts) - len(ref)) < 0.01 * len(ref)
@@ -581,6 +567,18 @@ def test_open3d_uniform_volume_agrees_with_the_dense_box(sphere_views):
         color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
         origin=np.full((3, 1), corner),
     )
+    verts, ref = _fuse_both(o3d, ours, theirs, depths, poses)
+    chamfer, _ = vertex_chamfer(verts, ref)
+    assert chamfer < 0.02 * VOXEL  # measured 0.010
+    assert abs(len(verts) - len(ref)) < 0.01 * len(ref)
+
+
+def _fuse_both(o3d, ours, theirs, depths, poses):
+    """Fuse the same depth maps into our volume and an Open3D volume; return both meshes' vertices.
+
+    Open3D takes metric float depth (``depth_scale=1``, no truncation) and the world-to-camera
+    extrinsic, the inverse of our camera-to-world ``T``.
+    """
     intr = o3d.camera.PinholeCameraIntrinsic(
         W, H, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     )
@@ -595,7 +593,4 @@ def test_open3d_uniform_volume_agrees_with_the_dense_box(sphere_views):
         )
         theirs.integrate(rgbd, intr, np.linalg.inv(T.numpy()))
     verts, _, _ = ours.extract_mesh()
-    ref = np.asarray(theirs.extract_triangle_mesh().vertices)
-    chamfer, _ = vertex_chamfer(verts, ref)
-    assert chamfer < 0.02 * VOXEL  # measured 0.010
-    assert abs(len(verts) - len(ref)) < 0.01 * len(ref)
+    return verts, np.asarray(theirs.extract_triangle_mesh().vertices)
