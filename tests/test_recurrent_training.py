@@ -335,3 +335,27 @@ def test_residual_start_makes_plus_weights_begin_as_the_baseline():
     net = _row_net("convgru_weights_mod3_residual").train()
     forward_clip(net, clip)[0].mean().backward()
     assert float(net.bottleneck.residual.weight.grad.abs().sum()) > 0
+
+
+def test_batched_clip_forward_keeps_a_bottleneck_that_changes_another_level():
+    # clip_maps_batched copies only the levels the bottleneck changes: an ASPP on the
+    # second-deepest level (not the deepest, as the recurrent block) must reach the decoder too,
+    # so the batched clip forward equals the frame-by-frame loop in eval mode.
+    from depthstream.config import ModelConfig
+    from depthstream.models.depth_net import build_depth_net
+    from depthstream.models.sequence import forward_clip, forward_clip_batched
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(
+        encoder="resnet18",
+        bottleneck="aspp",
+        bottleneck_args={"level": -2, "rates": [1, 2], "out_channels": 32, "image_pooling": False},
+    )
+    net = build_depth_net(cfg).eval()
+    clip = torch.rand(2, 3, 3, 64, 96, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        looped, _, _ = forward_clip(net, clip)
+        batched, _, _ = forward_clip_batched(net, clip)
+    # (the ASPP's 32 channels replace that level's 256: a decoder fed the raw level cannot run)
+    assert net.bottleneck.out_channels[-2] != net.encoder.num_ch_enc[-2]
+    torch.testing.assert_close(batched, looped, atol=1e-5, rtol=0)

@@ -40,7 +40,7 @@ class _BoxMean3x3(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, grad: Tensor) -> Tensor:
-        return _box_sum_3x3(F.pad(grad / 9, (2, 2, 2, 2)))
+        return _box_adjoint(grad)
 
 
 def box_mean_3x3(x: Tensor) -> Tensor:

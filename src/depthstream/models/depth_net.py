@@ -71,9 +71,13 @@ class DepthNet(nn.Module):
         features = self.encoder(image)
         features, new_state = self.bottleneck(features, state)
         disp = self.decoder(features)
-        # depth in fp32 even under bf16/fp16 autocast: 1/(aσ+b) amplifies σ's rounding
-        _, depth = disp_to_depth(disp[0][:, :1].float(), self.min_depth, self.max_depth)
-        return {"disp": disp, "depth": depth, "state": new_state}
+        return {"disp": disp, "depth": self.depth_from_disp(disp[0]), "state": new_state}
+
+    def depth_from_disp(self, disp: Tensor) -> Tensor:
+        """Depth ``(N, 1, H, W)`` from channel 0 of the finest sigmoid map ``(N, C, H, W)``
+        (:func:`disp_to_depth`), in fp32 even under bf16/fp16 autocast: ``1/(aσ+b)``
+        amplifies σ's rounding."""
+        return disp_to_depth(disp[:, :1].float(), self.min_depth, self.max_depth)[1]
 
     def checkpoint_payload(self) -> dict[str, Any]:
         """``{"model_config": dataclasses.asdict(model_config), "model": state_dict}``.

@@ -17,21 +17,22 @@ from depthstream.config import EvalConfig, ExperimentConfig
 from depthstream.data import sample as keys
 from depthstream.geometry.depth import disp_to_depth
 from depthstream.losses.supervised import supervised_depth_loss
-from depthstream.models.sequence import forward_clip, forward_clip_batched
+from depthstream.models.sequence import clip_maps_batched, forward_clip
 
 
 def forward_frames(model: nn.Module, images: Tensor) -> dict[str, Any]:
     """Run ``model`` on ``(B, 3, H, W)`` frames, or on ``(B, T, 3, H, W)`` clips frame by frame
     carrying the recurrent state; clip outputs are flattened to ``B·T`` in the order of
     :func:`flatten_clip`. A ``DepthNet`` runs its encoder and decoder over the clip's ``B·T``
-    frames at once (:func:`depthstream.models.sequence.forward_clip_batched`: batch norm over
+    frames at once (:func:`depthstream.models.sequence.clip_maps_batched`: batch norm over
     every frame of the batch, as for the per-frame baseline); a wrapped one (DDP) frame by
     frame through its wrapper (:func:`depthstream.models.sequence.forward_clip`)."""
     if images.dim() == 4:
         return model(images)
-    per_frame_parts = all(hasattr(model, part) for part in ("encoder", "bottleneck", "decoder"))
-    run_clip = forward_clip_batched if per_frame_parts else forward_clip
-    depths, per_step, state = run_clip(model, images)
+    if all(hasattr(model, part) for part in ("encoder", "bottleneck", "decoder", "depth_from_disp")):
+        disp, states = clip_maps_batched(model, images)
+        return {"disp": disp, "depth": model.depth_from_disp(disp[0]), "state": states[-1]}
+    depths, per_step, state = forward_clip(model, images)
     disp = [torch.stack([o["disp"][s] for o in per_step], dim=1).flatten(0, 1) for s in range(len(per_step[0]["disp"]))]
     return {"disp": disp, "depth": depths.flatten(0, 1), "state": state}
 
