@@ -31,6 +31,7 @@ import depthstream.training.monocular as monocular
 from depthstream.config import load_config
 from depthstream.core.checkpoint import seed_everything
 from depthstream.data.sequences import build_dataset
+from depthstream.evaluation.metrics import compute_depth_metrics
 from depthstream.geometry.pose import relative_pose
 from depthstream.inference.speed import machine_description
 from depthstream.models.depth_net import build_depth_net
@@ -42,13 +43,12 @@ PROBES = ("id4", "id4_zero_appearance", "id1", "id1_true_rotation", "id1_true_mo
 
 
 def median_scaled_abs_rel(pred: torch.Tensor, gt: torch.Tensor) -> float:
-    """Mean over frames of abs_rel after per-frame median scaling, GT in (1e-3, 150) mm."""
-    scores = []
-    for p, g in zip(pred, gt, strict=True):
-        valid = (g > 1e-3) & (g < 150.0)
-        p, g = p[valid], g[valid]
-        p = p * g.median() / p.median()
-        scores.append(float(((p.clamp(1e-3, 150.0) - g).abs() / g).mean()))
+    """Mean over frames of abs_rel after per-frame median scaling, GT in (1e-3, 150) mm
+    (:func:`~depthstream.evaluation.metrics.compute_depth_metrics`, SCARED's cap)."""
+    scores = [
+        compute_depth_metrics(p.float(), g.float(), 1e-3, 150.0, median_scaling=True)["abs_rel"]
+        for p, g in zip(pred, gt, strict=True)
+    ]
     return sum(scores) / len(scores)
 
 
