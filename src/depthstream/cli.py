@@ -73,6 +73,8 @@ def _synth_arguments(p: argparse.ArgumentParser) -> None:
                    help="driving: the drive's mean speed in m per frame (default 1.0; lower = a higher frame rate)")
     p.add_argument("--lowfreq-texture", type=float, default=None, metavar="CONTRAST",
                    help="driving: multiply every material by a low-frequency (metre-scale) pattern of this contrast (default none)")
+    p.add_argument("--rotation-scale", type=float, default=None, metavar="FACTOR",
+                   help="endoscopy: factor on the endoscope's turning per frame (default 1; 0.25 in configs/endo_recipe_cpu_r25.yaml)")
 
 
 def _train_arguments(p: argparse.ArgumentParser) -> None:
@@ -253,13 +255,15 @@ def _synth(args: argparse.Namespace) -> None:
         raise ValueError("--speed must be a positive number of metres per frame, for --scene driving.")
     if args.lowfreq_texture is not None and not (0 <= args.lowfreq_texture < 1 and args.scene == "driving"):
         raise ValueError("--lowfreq-texture must be a contrast in [0, 1), for --scene driving.")
+    if args.rotation_scale is not None and not (args.rotation_scale >= 0 and args.scene == "endoscopy"):
+        raise ValueError("--rotation-scale must be a number >= 0, for --scene endoscopy.")
     if args.cityscapes and (args.stereo2015 or args.scene != "driving"):
         raise ValueError("--cityscapes writes driving scenes only, and not together with --stereo2015.")
     root = synthesize(
         scene=args.scene, out=args.out, sequences=args.sequences, frames=args.frames,
         height=args.height, width=args.width, seed=args.seed, device=args.device,
         layout="cityscapes" if args.cityscapes else ("kitti_stereo2015" if args.stereo2015 else None), velodyne=not args.no_velodyne, progress=not args.quiet, gray=not args.no_gray,
-        speed=args.speed, lowfreq_texture=args.lowfreq_texture,
+        speed=args.speed, lowfreq_texture=args.lowfreq_texture, rotation_scale=args.rotation_scale,
     )
     print(f"wrote {args.scene} dataset to {root}")
     if not args.cityscapes:

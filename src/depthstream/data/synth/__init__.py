@@ -67,12 +67,14 @@ def synthesize(
     gray: bool = True,
     speed: float | None = None,
     lowfreq_texture: float | None = None,
+    rotation_scale: float | None = None,
 ) -> Path:
     """Render ``sequences`` sequences of ``frames`` frames at ``(height, width)`` and write
     them in ``layout`` (default: ``kitti_raw`` for driving, ``scared`` for endoscopy) under
     ``out``; see the module for the trees and splits. ``gray=False`` skips KITTI's grayscale
     cameras ``image_00`` / ``image_01`` (12-15 CPU-ms per frame at 192x640). ``speed``,
-    ``lowfreq_texture``: driving only, see :func:`~depthstream.data.synth.scenes.build_scene`.
+    ``lowfreq_texture``: driving only, ``rotation_scale``: endoscopy only, see
+    :func:`~depthstream.data.synth.scenes.build_scene`.
 
     Returns:
         ``out``, the root to point the matching reader (or ``--data.root``) at.
@@ -90,6 +92,8 @@ def synthesize(
     rendered = []
     date_K: list[tuple[str, np.ndarray]] = []
     driving = {k: v for k, v in (("speed", speed), ("lowfreq_texture", lowfreq_texture)) if v is not None}
+    if rotation_scale is not None:
+        driving["rotation_scale"] = rotation_scale
     for i, render_seed in enumerate(
         tqdm(sequence_seeds(seed, sequences), desc=f"synth {scene}", disable=not progress)
     ):

@@ -62,14 +62,22 @@ class EndoscopyScene:
         seed: geometry, texture and trajectory seed.
         num_frames: number of frames of the trajectory.
         device: tensor device for rendering.
+        rotation_scale: factor on the endoscope's wobble (the yaw, pitch and roll it adds to
+            the direction along the tube); 1 (the default) is the original renderer, bit for
+            bit; below 1 the camera turns less per frame (docs/endoscopy.md, issue 17).
     """
 
     name = "endoscopy"
     unit = "mm"
     baseline = None
 
-    def __init__(self, seed: int, num_frames: int, device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self, seed: int, num_frames: int, device: str | torch.device = "cpu", rotation_scale: float = 1.0
+    ) -> None:
+        if not (math.isfinite(rotation_scale) and rotation_scale >= 0):
+            raise ValueError(f"endoscopy rotation_scale must be a finite number >= 0, got {rotation_scale!r}.")
         self.seed = int(seed)
+        self.rotation_scale = float(rotation_scale)
         self.num_frames = int(num_frames)
         self.device = torch.device(device)
         streams = [
@@ -148,9 +156,13 @@ class EndoscopyScene:
             centre = self._centre_np(z[i])
             pos = np.array([centre[0] + offset[i, 0], centre[1] + offset[i, 1], z[i]])
             ahead = self._centre_np(z[i] + 15.0)
-            fwd = np.array([ahead[0], ahead[1], z[i] + 15.0]) - pos
+            k = self.rotation_scale
+            # the camera aims at the centreline 15 mm ahead from its (off-centre) position;
+            # k < 1 aims from centre + k * offset (less turning as the offset swings)
+            aim_from = pos if k == 1.0 else np.array([centre[0] + k * offset[i, 0], centre[1] + k * offset[i, 1], z[i]])
+            fwd = np.array([ahead[0], ahead[1], z[i] + 15.0]) - aim_from
             fwd /= np.linalg.norm(fwd)
-            R = _look_rotation(fwd) @ _euler_yxz(yaw[i], pitch[i], roll[i])
+            R = _look_rotation(fwd) @ _euler_yxz(k * yaw[i], k * pitch[i], k * roll[i])
             T = np.eye(4)
             T[:3, :3], T[:3, 3] = R, pos
             poses.append(T)

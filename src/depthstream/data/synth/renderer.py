@@ -81,6 +81,7 @@ def render_sequence(
     lighting: bool = True,
     speed: float | None = None,
     lowfreq_texture: float | None = None,
+    rotation_scale: float | None = None,
 ) -> RenderedSequence:
     """Render ``num_frames`` frames of the synthetic ``scene``.
 
@@ -100,6 +101,8 @@ def render_sequence(
         lighting: ``False`` renders albedo (no shading, highlights, haze or vignetting).
         speed, lowfreq_texture: driving only (None: the defaults), see
             :func:`~depthstream.data.synth.scenes.build_scene`.
+        rotation_scale: endoscopy only (None: the default 1), see
+            :func:`~depthstream.data.synth.scenes.build_scene`.
 
     Returns:
         :class:`RenderedSequence`.
@@ -117,7 +120,7 @@ def render_sequence(
     if height < 8 or width < 8:
         raise ValueError(f"image size must be at least 8x8, got {height}x{width}")
     model = build_scene(scene, seed=seed, num_frames=num_frames, device=device, speed=speed,
-                        lowfreq_texture=lowfreq_texture)
+                        lowfreq_texture=lowfreq_texture, rotation_scale=rotation_scale)
     return render_model(model, height, width, lighting=lighting, progress=progress)
 
 

@@ -56,11 +56,14 @@ def build_scene(
     device: str | torch.device = "cpu",
     speed: float | None = None,
     lowfreq_texture: float | None = None,
+    rotation_scale: float | None = None,
 ) -> SceneModel:
     """Construct the scene ``name`` (one of :data:`SCENES`) for a ``num_frames`` sequence.
     Driving only (None: the default): ``speed``, the drive's mean speed in m per frame;
     ``lowfreq_texture``, the contrast of a low-frequency pattern on every material
-    (:class:`~depthstream.data.synth.driving.DrivingScene`).
+    (:class:`~depthstream.data.synth.driving.DrivingScene`). Endoscopy only:
+    ``rotation_scale``, the factor on the endoscope's turning
+    (:class:`~depthstream.data.synth.endoscopy.EndoscopyScene`).
 
     Raises:
         ValueError: unknown scene name, a non-positive frame count, or a driving option for
@@ -75,4 +78,8 @@ def build_scene(
     options = {k: float(v) for k, v in (("speed", speed), ("lowfreq_texture", lowfreq_texture)) if v is not None}
     if options and name != "driving":
         raise ValueError(f"{', '.join(options)} applies to the driving scene only, not to {name!r}")
+    if rotation_scale is not None:
+        if name != "endoscopy":
+            raise ValueError(f"rotation_scale applies to the endoscopy scene only, not to {name!r}")
+        options["rotation_scale"] = float(rotation_scale)
     return SCENES[name](seed=int(seed), num_frames=int(num_frames), device=device, **options)
