@@ -1,0 +1,108 @@
+"""The endoscope's rotation (issue 17): the renderer option ``rotation_scale``, the warp's
+rotation convention against the renderer's, and the pose evaluation's use of the rotation."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from depthstream.data.synth.endoscopy import EndoscopyScene
+from depthstream.data.synth.scenes import build_scene
+from depthstream.evaluation.trajectory import relative_poses, rotation_error, snippet_ate
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("endo_pose_probe", ROOT / "benchmarks" / "endo_pose_probe.py")
+probe = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(probe)
+
+#: sha256 of ``EndoscopyScene(seed, 12)._poses`` and of ``render(2, 24, 32)["rgb"]`` of
+#: ``EndoscopyScene(5, 4)``, computed with the renderer before ``rotation_scale`` existed
+POSES_SHA = {
+    0: "b15529a8f9f438f690739b7e95647adf0664d0bf75b7b936f8f10094c93239dd",
+    5: "caacca56cce56f9af5e07bf0e8c42bc1bbd6e764660b00f86ed9ce7c72018017",
+}
+RGB_SHA = "67186651ce99b73b310a7b968ab802b0e3578c62b9fa0b20d8a0ebbea87aa951"
+
+
+def _sha(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
+def _per_frame_angle(scene: EndoscopyScene) -> np.ndarray:
+    rel = relative_poses(torch.from_numpy(scene._poses))
+    return probe.rotation_vector(rel[:, :3, :3]).norm(dim=1).numpy()
+
+
+@pytest.mark.parametrize("seed", sorted(POSES_SHA))
+def test_default_rotation_scale_is_the_original_renderer_bit_for_bit(seed):
+    assert _sha(EndoscopyScene(seed, 12)._poses) == POSES_SHA[seed]
+    assert _sha(EndoscopyScene(seed, 12, rotation_scale=1.0)._poses) == POSES_SHA[seed]
+
+
+def test_default_render_is_the_original_bit_for_bit():
+    assert _sha(EndoscopyScene(5, 4).render(2, height=24, width=32)["rgb"].numpy()) == RGB_SHA
+
+
+@pytest.mark.parametrize("seed", [0, 3, 4])
+def test_rotation_scale_turns_less_on_the_same_path(seed):
+    full, low = EndoscopyScene(seed, 16), EndoscopyScene(seed, 16, rotation_scale=0.25)
+    np.testing.assert_array_equal(full._poses[:, :3, 3], low._poses[:, :3, 3])  # same positions
+    assert _per_frame_angle(low).mean() < 0.6 * _per_frame_angle(full).mean()
+
+
+def test_rotation_scale_bad_values_and_scene():
+    with pytest.raises(ValueError, match="rotation_scale"):
+        EndoscopyScene(0, 4, rotation_scale=-0.5)
+    with pytest.raises(ValueError, match="endoscopy scene only"):
+        build_scene("driving", 0, 4, rotation_scale=0.5)
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    seq = probe.render_sequence(0, 6, 32, 48, rotation_scale=0.25)
+    return probe.pairs_of(seq, [1, 2, 3, 4])
+
+
+def test_warp_with_the_renderers_rotation_beats_its_inverse_and_none(pairs):
+    """The oracle: the renderer's T_source_target in the warp's convention synthesises the
+    target better than the same motion with its rotation transposed, or removed."""
+    true = pairs["true"]
+    flipped, none = true.clone(), true.clone()
+    flipped[:, :3, :3] = true[:, :3, :3].transpose(1, 2)
+    none[:, :3, :3] = torch.eye(3)
+    e_true = float(probe.photometric_loss(pairs, true))
+    assert e_true < 0.7 * float(probe.photometric_loss(pairs, flipped))
+    assert e_true < 0.7 * float(probe.photometric_loss(pairs, none))
+
+
+def test_photometric_objective_recovers_the_rotation_with_true_depth(pairs, capsys):
+    """A free pose per pair, from the identity, learns the renderer's rotation (residual well
+    below the identity's) and its translation direction."""
+    torch.manual_seed(0)
+    out = probe.free_probe(pairs, steps=200, lr=4e-3)
+    assert out["residual_deg"] < 0.45 * out["identity_deg"]
+    assert out["t_cos"] > 0.95
+
+
+def test_pose_evaluation_scores_the_predicted_rotation():
+    """The snippet RE is 0 for the true relative poses, the identity's for no rotation, and
+    between for half the rotation: a prediction's rotation reaches the metric."""
+    gt = torch.from_numpy(EndoscopyScene(0, 10)._poses)
+    rel = relative_poses(gt)
+    eye = torch.eye(4, dtype=rel.dtype).expand_as(rel).clone()
+    eye[:, :3, 3] = rel[:, :3, 3]
+    half = rel.clone()
+    rv = probe.rotation_vector(rel[:, :3, :3].float()).double() / 2
+    from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+    half[:, :3, :3] = axis_angle_to_rotation_matrix(rv)
+    re_true, re_none, re_half = (rotation_error(gt, r)[0] for r in (rel, eye, half))
+    assert re_true < 1e-9 and snippet_ate(gt, rel)[0] < 1e-9
+    assert 0.3 * re_none < re_half < 0.7 * re_none
+    assert re_none > math.radians(3)
