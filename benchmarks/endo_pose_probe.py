@@ -124,12 +124,14 @@ def posenet_probe(pairs: dict, steps: int, lr: float, order: str = "time") -> di
     net = PoseNet("endo_resnet18", "none", 0.01, pair_encoder_args("endo_resnet18"))
     opt = torch.optim.Adam(net.parameters(), lr=lr)
 
+    offsets = torch.tensor(pairs["offset"])
+
     def poses() -> torch.Tensor:
-        out = []
-        for i, off in enumerate(pairs["offset"]):
-            s, t = pairs["source"][i : i + 1], pairs["target"][i : i + 1]
-            out.append(pose_source_target(net, s, t, off, order))
-        return torch.cat(out)
+        out = torch.empty(len(offsets), 4, 4)
+        for off in offsets.unique().tolist():  # one batch per offset (the pair order depends on it)
+            i = (offsets == off).nonzero().squeeze(1)
+            out[i] = pose_source_target(net, pairs["source"][i], pairs["target"][i], off, order)
+        return out
 
     report("posenet at initialisation", pairs, poses().detach())
     for _ in range(steps):
