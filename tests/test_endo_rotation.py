@@ -106,3 +106,25 @@ def test_pose_evaluation_scores_the_predicted_rotation():
     assert re_true < 1e-9 and snippet_ate(gt, rel)[0] < 1e-9
     assert 0.3 * re_none < re_half < 0.7 * re_none
     assert re_none > math.radians(3)
+
+
+def test_render_sequence_passes_rotation_scale_to_the_scene():
+    from depthstream.data.synth.renderer import render_sequence
+
+    seq = render_sequence("endoscopy", 3, 16, 16, seed=4, rotation_scale=0.25)
+    np.testing.assert_array_equal(seq.poses, EndoscopyScene(4, 3, rotation_scale=0.25)._poses)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["synth", "--out", "/tmp/x", "--rotation-scale", "0.5"],
+        ["synth", "--out", "/tmp/x", "--scene", "endoscopy", "--rotation-scale", "-1"],
+    ],
+)
+def test_bad_rotation_scale_is_one_sentence(argv, capsys):
+    from depthstream.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--rotation-scale" in err and len(err.splitlines()) == 1 and "Traceback" not in err, err
