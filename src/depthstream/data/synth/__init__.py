@@ -91,14 +91,13 @@ def synthesize(
     names: list[str] = []
     rendered = []
     date_K: list[tuple[str, np.ndarray]] = []
-    driving = {k: v for k, v in (("speed", speed), ("lowfreq_texture", lowfreq_texture)) if v is not None}
-    if rotation_scale is not None:
-        driving["rotation_scale"] = rotation_scale
+    options = (("speed", speed), ("lowfreq_texture", lowfreq_texture), ("rotation_scale", rotation_scale))
+    scene_options = {k: v for k, v in options if v is not None}
     for i, render_seed in enumerate(
         tqdm(sequence_seeds(seed, sequences), desc=f"synth {scene}", disable=not progress)
     ):
         seq = render_sequence(
-            scene, frames, height, width, render_seed, device=device, progress=False, **driving
+            scene, frames, height, width, render_seed, device=device, progress=False, **scene_options
         )
         names.append(
             _write_sequence(out, scene, layout, i, sequences, seq, date_K, velodyne, gray, device)
