@@ -85,6 +85,8 @@ ROWS: list[tuple[str, str, float]] = [
     # not in the paper (no paper RMSE): mod. 3 with a residual start (Z_t + zero-initialised 1x1 conv)
     ("convgru_weights_mod3_residual", "convGRU + weights + mod. 3, residual start", float("nan")),
 ]
+#: the trivial row heading every table (:func:`constant_record`), not trained, not a --rows choice
+CONSTANT = ("constant", "Constant depth (training median)", float("nan"))
 # the table's columns: (metrics.json key, header), the paper's Table 2 order
 COLUMNS = [
     ("rmse", "RMSE ↓"), ("rmse_log", "RMSE log ↓"), ("abs_rel", "Abs Rel ↓"), ("sq_rel", "Sq Rel ↓"),
@@ -127,6 +129,46 @@ def render_data(root: Path, sequences: int, frames: int, height: int, width: int
     """Render the synthetic driving set into ``root`` once; a later call with the same sizes reuses it."""
     return bench.render_once(root, "table1_data.json", "driving", sequences, frames, height, width, seed,
                        spec_extra={"depth": "proj_depth (dense)"}, velodyne=False)
+
+
+def hold_out(split_dir: Path, val: int, test: int) -> None:
+    """Rewrite ``split_dir``'s split files so that the last ``test`` rendered sequences are the
+    test split, the ``val`` before them the validation split and the rest training (idempotent).
+
+    The renderer's files (train, val, test, in render order) hold out one sequence for each;
+    every sequence keeps its entries, only its split changes.
+    """
+    from depthstream.data.formats.base import SplitEntry
+    from depthstream.data.synth.writers import write_split_files
+
+    entries: dict[str, list[SplitEntry]] = {}
+    for split in ("train", "val", "test"):
+        for line in (split_dir / f"{split}_files.txt").read_text().splitlines():
+            sequence, frame, side = line.split()
+            entries.setdefault(sequence, []).append(SplitEntry(sequence, int(frame), side))
+    names = list(entries)
+    if len(names) < val + test + 1:
+        raise ValueError(f"'{split_dir}' holds {len(names)} sequences, fewer than --val-sequences {val} + "
+                         f"--test-sequences {test} + 1 for training.")
+    n_train = len(names) - val - test
+    roles = {"train": names[:n_train], "val": names[n_train:n_train + val], "test": names[n_train + val:]}
+    write_split_files(split_dir, {split: [e for name in seqs for e in entries[name]]
+                                  for split, seqs in roles.items()})
+
+
+def constant_record(data_root: Path) -> dict:
+    """The trivial row: the training split's median GT depth everywhere, scored on the test split
+    with Table 1's protocol (:data:`DENSE_GT_PROTOCOL`, no median scaling)."""
+    from depthstream.config import EvalConfig
+    from depthstream.data.formats import open_layout
+    from depthstream.evaluation.baselines import constant_depth_fn, training_median_depth
+    from depthstream.evaluation.runner import evaluate_offline
+
+    layout = open_layout("kitti_raw", str(data_root), depth_source="proj_depth")
+    cfg = EvalConfig(min_depth=1e-3, max_depth=80.0, crop="garg", gt_mask="range", resize="depth", split="test")
+    depth = training_median_depth(layout, layout.split("train"), cfg.min_depth, cfg.max_depth)
+    metrics = evaluate_offline(constant_depth_fn(depth), layout, layout.split("test"), cfg).accumulator.mean()
+    return {"row": "constant", "metrics": metrics, "train_seconds": 0.0, "depth": depth}
 
 
 def evaluate_online_cli(checkpoint: Path, data_root: Path, out_dir: Path, device: str) -> dict[str, float]:
@@ -190,27 +232,27 @@ def run_row(
     t0 = time.time()
     train_experiment(load_config(config, overrides))
     seconds = bench.train_seconds(run_dir)
-    final = run_dir / "best.pt"
+    final = run_dir / f"{args.checkpoint}.pt"
     if stage2 > 0:
         stage2_dir = runs / f"{stem}_stage2"
         train_stage2(load_config(config, overrides + stage2_overrides(final, stage2_dir, stage2) + finetune))
         seconds += bench.train_seconds(stage2_dir)
         _tidy(run_dir, keep_best=args.keep_checkpoints)
-        final = stage2_dir / "best.pt"
+        final = stage2_dir / f"{args.checkpoint}.pt"
         run_dir = stage2_dir
     metrics = evaluate_online_cli(final, data_root, evals / stem, args.device)
     keep = args.keep_checkpoints or stem == "baseline"
     if not args.keep_checkpoints:
-        (run_dir / "last.pt").unlink(missing_ok=True)
-        if not keep:
-            final.unlink(missing_ok=True)
+        for name in ("last.pt", "best.pt"):
+            if (run_dir / name) != final or not keep:
+                (run_dir / name).unlink(missing_ok=True)
     return {"row": stem, "metrics": metrics, "train_seconds": seconds, "wall_seconds": time.time() - t0,
             "stage1_epochs": stage1_epochs, "stage2_epochs": stage2, "checkpoint": str(final)}
 
 
 def format_table(records: list[dict], header: str) -> str:
     """Table 1 as markdown: one line per row with the seven metrics, the paper's RMSE and the training time."""
-    names = {stem: (name, rmse) for stem, name, rmse in ROWS}
+    names = {stem: (name, rmse) for stem, name, rmse in [CONSTANT, *ROWS]}
     lines = [header, "", "| Method | " + " | ".join(h for _, h in COLUMNS) + " | paper RMSE | train s |",
              "|---|" + "---:|" * (len(COLUMNS) + 2)]
     for rec in records:
@@ -239,7 +281,7 @@ def train_rows(stems: list[str], args: argparse.Namespace, common: list[str], da
     out = Path(args.out)
     results_dir = out / "results" / tag
     results_dir.mkdir(parents=True, exist_ok=True)
-    baseline_ckpt = out / "runs" / tag / "baseline" / "best.pt"
+    baseline_ckpt = out / "runs" / tag / "baseline" / f"{args.checkpoint}.pt"
     records = []
     for stem in stems:
         cached = results_dir / f"{stem}.json"
@@ -268,7 +310,7 @@ def seed_table(per_seed: dict[int, list[dict]]) -> str:
     """Markdown: per row mean ± std over the training seeds of every metric, and each row's verdict
     against the Baseline (:func:`_common.seed_spread`: a difference counts when
     ``|mean_row - mean_baseline| > std_row + std_baseline``) for RMSE, Abs Rel and δ<1.25."""
-    names = {stem: name for stem, name, _ in ROWS}
+    names = {stem: name for stem, name, _ in [CONSTANT, *ROWS]}
     stems = [rec["row"] for rec in next(iter(per_seed.values()))]
     spreads = {}
     for key, _ in COLUMNS:
@@ -287,6 +329,31 @@ def seed_table(per_seed: dict[int, list[dict]]) -> str:
         verdicts = [f"{spreads[k][stem]['delta']:+.3f} {spreads[k][stem]['verdict']}"
                     if spreads[k] and stem != "baseline" else "-" for k, _ in verdict_keys]
         lines.append(f"| {names[stem]} | " + " | ".join(cells) + " | " + " | ".join(verdicts) + " |")
+    return "\n".join(lines)
+
+
+def paired_table(per_seed: dict[int, list[dict]]) -> str:
+    """Markdown: per trained row, its difference from the Baseline of the same training seed
+    (``row - baseline``) in RMSE and Abs Rel, seed by seed, with their mean ± std (sample, n - 1)."""
+    import statistics
+
+    names = {stem: name for stem, name, _ in [CONSTANT, *ROWS]}
+    seeds = list(per_seed)
+    metric = {seed: {r["row"]: r["metrics"] for r in recs} for seed, recs in per_seed.items()}
+    keys = [("rmse", "RMSE"), ("abs_rel", "Abs Rel")]
+    lines = [f"Paired differences from the Baseline of the same training seed (row − baseline; seeds "
+             f"{', '.join(map(str, seeds))}):", "",
+             "| Method | " + " | ".join(f"{h} Δ per seed | {h} Δ mean ± std" for _, h in keys) + " |",
+             "|---|" + "---:|---:|" * len(keys)]
+    for stem in metric[seeds[0]]:
+        if stem in ("baseline", "constant") or "baseline" not in metric[seeds[0]]:
+            continue
+        cells = []
+        for key, _ in keys:
+            d = [metric[seed][stem][key] - metric[seed]["baseline"][key] for seed in seeds]
+            std = statistics.stdev(d) if len(d) > 1 else 0.0
+            cells += [" / ".join(f"{x:+.3f}" for x in d), f"{statistics.fmean(d):+.3f} ± {std:.3f}"]
+        lines.append(f"| {names[stem]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -328,6 +395,13 @@ def main(argv: list[str] | None = None) -> int:
                              "A fresh Adam at the from-scratch rate kicks a converged network far off in its "
                              "first steps (docs/recurrent.md)")
     parser.add_argument("--rows", default="", help="comma-separated config stems (default: every row)")
+    parser.add_argument("--val-sequences", type=int, default=1, help="rendered sequences held out for validation")
+    parser.add_argument("--test-sequences", type=int, default=1,
+                        help="rendered sequences held out for the online test (the last ones); more test "
+                             "frames shrink the evaluation noise")
+    parser.add_argument("--checkpoint", choices=("best", "last"), default="best",
+                        help="the checkpoint of every stage that is scored and fine-tuned from: best.pt "
+                             "(chosen on the validation drive) or last.pt (fixed in advance)")
     bench.add_run_options(parser)
     args = parser.parse_args(argv)
     bench.apply_quick(parser, args, QUICK)
@@ -344,6 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     data_root = out / "data"
     spec = render_data(data_root, args.sequences, args.frames, args.height, args.width, args.seed)
+    hold_out(data_root / "splits", args.val_sequences, args.test_sequences)
     common = [
         f"data.root={data_root}", f"data.height={args.height}", f"data.width={args.width}",
         "data.depth_source=proj_depth", "data.num_workers=0",
@@ -353,11 +428,15 @@ def main(argv: list[str] | None = None) -> int:
         common.append(f"optim.lr={args.lr}")
     settings = {k: getattr(args, k) for k in ("height", "width", "sequences", "frames", "seed", "epochs",
                                               "stage2_epochs", "clip_length", "clip_batch", "frame_batch", "lr")}
+    for key, default in (("val_sequences", 1), ("test_sequences", 1), ("checkpoint", "best")):
+        if getattr(args, key) != default:  # absent from the records made before these options
+            settings[key] = getattr(args, key)
     settings["code"] = bench.code_version()  # a row trained by other code is retrained
     per_seed: dict[int, list[dict]] = {}
+    constant = constant_record(data_root)
     for seed in train_seeds or [args.seed]:
         tag = f"seed{seed}" if train_seeds else ""
-        per_seed[seed] = train_rows(stems, args, [*common, f"train.seed={seed}"], data_root,
+        per_seed[seed] = [constant] + train_rows(stems, args, [*common, f"train.seed={seed}"], data_root,
                                     {**settings, "train_seed": seed}, tag, t0)
     print_tables(args, spec, data_root, per_seed, bool(train_seeds), time.time() - t0)
     return 0
@@ -389,7 +468,7 @@ def print_tables(args: argparse.Namespace, spec: dict, data_root: Path, per_seed
     ])
     tables = [format_table(recs, f"Training seed {seed}:") for seed, recs in per_seed.items()]
     if seeds_table:
-        tables.append(seed_table(per_seed))
+        tables += [seed_table(per_seed), paired_table(per_seed)]
     table = header + "\n\n" + "\n\n".join(tables)
     print("\n" + table)
     bench.write_tables(Path(args.out), "table1", table,
