@@ -142,16 +142,21 @@ def hold_out(split_dir: Path, val: int, test: int) -> None:
     from depthstream.data.synth.writers import write_split_files
 
     entries: dict[str, list[SplitEntry]] = {}
+    current: dict[str, list[str]] = {}
     for split in ("train", "val", "test"):
         for line in (split_dir / f"{split}_files.txt").read_text().splitlines():
             sequence, frame, side = line.split()
             entries.setdefault(sequence, []).append(SplitEntry(sequence, int(frame), side))
+            if sequence not in current.setdefault(split, []):
+                current[split].append(sequence)
     names = list(entries)
     if len(names) < val + test + 1:
         raise ValueError(f"'{split_dir}' holds {len(names)} sequences, fewer than --val-sequences {val} + "
                          f"--test-sequences {test} + 1 for training.")
     n_train = len(names) - val - test
     roles = {"train": names[:n_train], "val": names[n_train:n_train + val], "test": names[n_train + val:]}
+    if all(current[split] == seqs for split, seqs in roles.items()):
+        return  # already held out so: a run reading these files in parallel sees them unchanged
     write_split_files(split_dir, {split: [e for name in seqs for e in entries[name]]
                                   for split, seqs in roles.items()})
 
