@@ -45,6 +45,11 @@ Usage::
     python benchmarks/recurrent_table1.py --rows baseline,convgru_weights_mod3 --train-seeds 0,1,2
     python benchmarks/recurrent_table1.py --rows baseline,convgru_weights_mod3_residual --finetune-lr 3e-5 \
         --train-seeds 0,1,2                                       # docs/recurrent.md's fixed recipe
+    python benchmarks/recurrent_table1.py --sequences 9 --test-sequences 3 --checkpoint last --clip-length 16 \
+        --rows baseline,convgru_weights_mod3_residual --finetune-lr 3e-5 --train-seeds 0,1,2  # issue 17 (docs)
+
+Every table starts with the constant-depth row (the training median, :func:`constant_record`); with
+``--train-seeds`` the paired per-seed differences from the baseline follow (:func:`paired_table`).
 """
 
 from __future__ import annotations
