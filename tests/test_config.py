@@ -53,7 +53,8 @@ def test_each_objective_has_its_papers_defaults():
         "supervised": {"name", "depth_loss", "smoothness_weight"},
         "stereo": {"name", "ssim_weight", "appearance_weight", "smoothness_weight", "lr_consistency_weight",
                    "disparity_scale"},
-        "monocular": {"name", "ssim_weight", "smoothness_weight", "automasking", "pose_encoder", "pose_pretrained"},
+        "monocular": {"name", "ssim_weight", "smoothness_weight", "automasking", "automask_start_epoch", "pose_encoder",
+                      "pose_pretrained"},
         "endoscopic": {"name", "ssim_weight", "pose_encoder", "pose_pretrained", "appearance", "correspondence",
                        "lambdas", "level_weights", "position_smoothness"},
     }
@@ -71,7 +72,7 @@ def test_overrides_nested_and_typed():
     assert parse_override("a.b=1") == {"a": {"b": 1}}
 
 
-ALL_FIELDS = "(fields: automasking, name, pose_encoder, pose_pretrained, smoothness_weight, ssim_weight)"
+ALL_FIELDS = "(fields: automask_start_epoch, automasking, name, pose_encoder, pose_pretrained, smoothness_weight, ssim_weight)"
 
 
 @pytest.mark.parametrize(

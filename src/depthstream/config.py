@@ -132,6 +132,9 @@ class MonocularObjectiveConfig:
     automasking: bool = True
     pose_encoder: str = "resnet18"
     pose_pretrained: str = "none"  # none | imagenet | path to a torchvision state-dict file
+    # a departure, off by default (0 = monodepth2): with automasking, train the first N epochs
+    # on the plain per-pixel minimum reprojection, then with monodepth2's auto-mask (eq. 5)
+    automask_start_epoch: int = 0
 
 
 @dataclass

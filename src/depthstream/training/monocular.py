@@ -148,7 +148,7 @@ class MonocularObjective(nn.Module):
     For each context frame at offset ``o`` (``data.frame_offsets`` without 0) the pose is
     :func:`pose_source_target` with the ``"time"`` order; the loss is
     :func:`~depthstream.losses.monocular.monodepth2_loss` (minimum reprojection, auto-masking
-    per ``objective.automasking``, smoothness ``objective.smoothness_weight``, SSIM weight
+    per ``objective.automasking`` (from epoch ``objective.automask_start_epoch``), smoothness ``objective.smoothness_weight``, SSIM weight
     ``objective.ssim_weight``, depth bounds ``model.min_depth``/``max_depth``).
 
     Outputs: ``"depth"`` ``(B, 1, H, W)`` finest depth, ``"image"``, ``"gt"`` (``batch["depth"]``
@@ -169,6 +169,21 @@ class MonocularObjective(nn.Module):
         self.smoothness_weight = float(cfg.objective.smoothness_weight)
         self.alpha = float(cfg.objective.ssim_weight)
         self.automasking = bool(cfg.objective.automasking)
+        self.automask_start_epoch = int(cfg.objective.automask_start_epoch)
+        if self.automask_start_epoch < 0:
+            raise ValueError(f"objective.automask_start_epoch must be >= 0, got {self.automask_start_epoch}.")
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """The trainer's 0-based epoch, called at every epoch start (the auto-mask warm-up)."""
+        self.epoch = int(epoch)
+
+    @property
+    def automask_active(self) -> bool:
+        """Auto-masking this epoch: ``objective.automasking`` and, with the warm-up
+        ``objective.automask_start_epoch = N`` (a departure; 0 = monodepth2), from epoch N
+        (0-based) on; before it the plain per-pixel minimum reprojection (eq. 4)."""
+        return self.automasking and self.epoch >= self.automask_start_epoch
 
     def forward(self, model: nn.Module, batch: dict[str, Any]) -> tuple[dict[str, Tensor], dict[str, Any]]:
         """Losses and outputs of one batch (see the class docstring)."""
@@ -182,7 +197,7 @@ class MonocularObjective(nn.Module):
         losses = monodepth2_loss(
             target, sources, out["disp"], poses, K,
             min_depth=self.min_depth, max_depth=self.max_depth,
-            smoothness_weight=self.smoothness_weight, alpha=self.alpha, automasking=self.automasking,
+            smoothness_weight=self.smoothness_weight, alpha=self.alpha, automasking=self.automask_active,
         )
         warped, valid = _synthesised(sources[0], out["depth"], poses[0], K)
         outputs = {

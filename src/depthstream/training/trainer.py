@@ -504,6 +504,8 @@ class TrainingRun:
             train_set.set_epoch(state.epoch)  # augmentation draws depend on (seed, epoch, index)
         for stage in self.stages:
             set_stage_epoch(stage, state.epoch)  # stages with their own optimisers follow their schedule
+        if self.objective_module is not None and hasattr(self.objective_module, "set_epoch"):
+            self.objective_module.set_epoch(state.epoch)  # epoch-dependent objectives (auto-mask warm-up)
         loader = self._epoch_loader(train_set)
         self.model.train()
         if self.objective_module is not None:
