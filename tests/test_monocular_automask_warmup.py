@@ -4,12 +4,16 @@ monodepth2's auto-masked loss; 0 (the default) is monodepth2 from the start."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import pytest
 import torch
 
 from depthstream.models.depth_net import build_depth_net
 from depthstream.training.monocular import MonocularObjective
-from test_monocular_objective import _batch, _cfg
+from depthstream.training.trainer import fit
+from test_monocular_objective import _batch, _cfg, _PlaneSamples
 
 
 def _loss(objective: MonocularObjective, model, batch, epoch: int) -> dict:
@@ -42,3 +46,14 @@ def test_warmup_is_the_plain_minimum_then_monodepth2s_automask():
 def test_negative_start_epoch_is_refused():
     with pytest.raises(ValueError, match="automask_start_epoch"):
         MonocularObjective(_cfg("monocular", automask_start_epoch=-1))
+
+
+def test_the_trainer_switches_the_automask_on_at_the_start_epoch(tmp_path):
+    cfg = _cfg("monocular", automask_start_epoch=2)
+    train = dataclasses.replace(cfg.train, out_dir=str(tmp_path), epochs=3, batch_size=1, max_steps_per_epoch=1,
+                                progress=False, seed=0, amp="false")
+    torch.manual_seed(0)
+    model, objective = build_depth_net(cfg.model), MonocularObjective(cfg)
+    fit(dataclasses.replace(cfg, train=train), model, objective, _PlaneSamples())
+    history = json.loads((tmp_path / "metrics.json").read_text())
+    assert ["train_automask" in h for h in history] == [False, False, True]
