@@ -126,17 +126,23 @@ class MovingMasks:
     tree, re-rendered from ``sequence_seeds(seed, i + 1)[i]`` (the synth command's seeds)."""
 
     def __init__(self, seed: int, frames: int) -> None:
-        self.seed, self.frames, self._scenes = seed, frames, {}
+        self.seed, self.frames, self._scenes, self._masks = seed, frames, {}, {}
 
     def __call__(self, sequence: str, frame: int, gt: np.ndarray) -> np.ndarray:
         """``(H, W)`` bool at ``gt``'s size; refuses a render whose depth is not the GT's."""
+        key = (sequence, frame, gt.shape)
+        if key not in self._masks:
+            self._masks[key] = self._render(sequence, frame, gt)
+        return self._masks[key]
+
+    def _render(self, sequence: str, frame: int, gt: np.ndarray) -> np.ndarray:
         from depthstream.data.synth import sequence_seeds
         from depthstream.data.synth.scenes import build_scene
 
         i = drive_index(sequence)
         if i not in self._scenes:
             self._scenes[i] = build_scene("driving", sequence_seeds(self.seed, i + 1)[i], self.frames)
-        out = self._scenes[i].render(frame, "left", gt.shape[0], gt.shape[1])
+        out = self._scenes[i].render(frame, "left", gt.shape[0], gt.shape[1], lighting=False)
         depth = out["depth"].cpu().numpy()
         ok = gt > 0
         if np.abs(np.where(ok, depth, 0) - gt)[ok].max(initial=0.0) > 0.01:
