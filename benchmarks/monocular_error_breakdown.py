@@ -10,7 +10,9 @@ the contributions of one partition add up to the abs_rel. Partitions:
 * ``band``: the GT depth band (0-5, 5-10, 10-20, 20-40, 40+ m);
 * ``object``: pixels on moving cars vs the static scene (the renderer's ``moving`` mask,
   re-rendered from the drive's seed; the re-rendered depth must match the tree's GT);
-* ``region``: the left / right image border (``--border`` of the width each) vs the interior.
+* ``region``: the left / right image border (``--border`` of the width each) vs the interior;
+* ``floor``: pixels whose raw prediction (before median scaling) is within 10 % of the depth
+  net's ``min_depth`` (the bound of ``disp_to_depth``: the network cannot go nearer) vs the rest.
 
 Each row also has the mean log ratio ``log(d̂ / d)`` (positive: predicted too far, the
 monodepth2 "holes" of objects that move with the camera). The constant predictor (the training
@@ -152,8 +154,9 @@ class MovingMasks:
 
 
 def breakdown(predict: Callable[[np.ndarray], np.ndarray], root: Path, split_dir: Path | None,
-              moving: MovingMasks | None, border: float) -> tuple[dict, dict]:
-    """``(table, scale ratios per drive)`` of ``predict`` on the test split (see the module)."""
+              moving: MovingMasks | None, border: float, floor: float | None = None) -> tuple[dict, dict]:
+    """``(table, scale ratios per drive)`` of ``predict`` on the test split (see the module);
+    ``floor``: the depth net's ``min_depth`` (None: no ``floor`` partition)."""
     from depthstream.config import EvalConfig
     from depthstream.data.formats import open_layout
     from depthstream.evaluation.metrics import gt_valid_mask
@@ -172,6 +175,9 @@ def breakdown(predict: Callable[[np.ndarray], np.ndarray], root: Path, split_dir
         if moving is not None:
             car = moving(sequence, frame, gt)[mask]
             parts["object"] = [("moving cars", car), ("static scene", ~car)]
+        if floor is not None:
+            low = pred[mask] < 1.1 * floor
+            parts["floor"] = [("at min_depth", low), ("above", ~low)]
         acc.add(rel, log_ratio, parts)
         ratios.setdefault(sequence, []).append(float(metrics["scale_ratio"]))
 
@@ -186,9 +192,9 @@ def _markdown(model: dict, constant: dict) -> str:
     lines = [f"abs_rel: model {model['abs_rel']:.3f}, constant {constant['abs_rel']:.3f} ({model['images']} frames)",
              "| partition | group | pixel share | model abs_rel | model contribution (%) | model log(d̂/d) "
              "| constant contribution |", "|---|---|---:|---:|---:|---:|---:|"]
-    for part in ("band", "object", "region"):
+    for part in ("band", "object", "region", "floor"):
         for name, r in model.get(part, {}).items():
-            c = constant[part][name]
+            c = constant.get(part, {}).get(name, {"contribution": float("nan")})
             lines.append(f"| {part} | {name} | {r['share']:.3f} | {r['abs_rel']:.3f} | {r['contribution']:.3f} "
                          f"({100 * r['contribution'] / model['abs_rel']:.0f} %) | {r['log_ratio']:+.3f} "
                          f"| {c['contribution']:.3f} |")
@@ -214,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device="cpu", backend="torch")
     moving = None if args.no_moving else MovingMasks(args.seed, args.frames)
     model, ratios = breakdown(_at_network_size(predictor.predict, predictor.input_size), args.data,
-                              args.split_dir, moving, args.border)
+                              args.split_dir, moving, args.border, floor=predictor.model.min_depth)
     layout = open_layout("kitti_raw", args.data, depth_source="proj_depth", split_dir=args.split_dir)
     depth = training_median_depth(layout, layout.split("train"), 1e-3, 80.0)  # monocular_constant.py's
     constant, _ = breakdown(constant_depth_fn(depth), args.data, args.split_dir, moving, args.border)
