@@ -3,15 +3,19 @@
 monodepth2's depth is ``1 / (a σ + b)`` with ``a = 1/min_depth − 1/max_depth``, ``b = 1/max_depth``
 (``disp_to_depth``); its heads start near ``σ = 0.5``, i.e. at depth ``≈ 2 · min_depth``, so the
 depth floor ``min_depth`` is only a factor ``(b + a/2) / (a + b) ≥ 1/2`` below the initial depth.
-Monocular training never fixes the scale (the loss is scale-invariant), and the learned median
-stays near its initial value: anything closer than about half the median depth cannot be
-represented (docs/monocular.md, "Where the error comes from"). This probe shifts every head's
-bias by ``logit(σ0)`` after the depth net is built (no random draw: the weights are otherwise
-the run's own), so the initial depth is ``1 / (a σ0 + b)``, and runs ``depthstream train``
-with the remaining arguments:
+The monocular loss is scale-invariant, and from scratch the learned median stays near that
+start (0.20-0.22 over the 20-drive recipe's first epochs, with monodepth2's pose output ×0.01):
+anything nearer than about half the median depth is pinned at ``min_depth`` (docs/monocular.md,
+"Where the error comes from"). This probe shifts every head's bias by ``logit(σ0)`` after the
+depth net is built (no random draw: the weights are otherwise the run's own), so the initial
+depth is ``1 / (a σ0 + b)``, and runs ``depthstream train`` with the remaining arguments. With
+``model.min_depth=0.01 model.max_depth=10`` and ``σ0 = 0.05`` the start is the recipe's
+(0.196) and the floor 20× below it; ``σ0 = 0.05`` alone (start 1.96 at the default bounds)
+drove every pixel to the floor within one epoch (the pose did not follow the larger scale):
 
     OMP_NUM_THREADS=1 python benchmarks/monocular_head_init_probe.py --sigmoid-init 0.05 -- \\
-        --config configs/monodepth2_recipe_drives20.yaml data.root=data/md2_20 train.seed=0
+        --config configs/monodepth2_recipe_drives20.yaml data.root=data/md2_20 train.seed=0 \\
+        model.min_depth=0.01 model.max_depth=10
 
 A checkpoint of this run loads and predicts like any other (the shift is in its weights).
 """
