@@ -58,8 +58,10 @@ def test_recurrent_stream_equals_the_clip_forward(attention_model, clip, backend
     relative = np.abs(streamed - reference) / reference
     assert relative.max() <= rtol, f"{backend} {precision}: max relative depth change {relative.max():.2e}"
     if precision == "fp32":  # the carried state itself, not only the depth it gives
+        # fp32 rounding of a graph runtime's own kernels, relative to the state's size
+        # (OpenVINO on an AVX2 EPYC: 1.0e-5 on a state value of 2.11)
         for got, want in zip(streamer.state, final_state, strict=True):
-            np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5, rtol=0)
+            np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-5, rtol=1e-5)
     # the state matters: frame 5 after frames 1-4 is not frame 5 alone
     fresh = Streamer(attention_model, **EAGER).step(clip[0, 4])
     assert np.abs(streamed[4] - fresh).max() > 10 * np.abs(streamed[4] - reference[4]).max()
