@@ -350,6 +350,7 @@ class UNetDecoderArgs:
     upsample_mode: str = "nearest"
     channels: list[int] = field(default_factory=lambda: [16, 32, 64, 128, 256])
     use_skips: bool = True
+    head_sigmoid_start: float | None = None  # σ0 the heads start at (None: monodepth2's ≈ 0.5)
 
 
 @dataclass

@@ -14,6 +14,7 @@ whose size is not a multiple of 32.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -58,6 +59,12 @@ class DepthDecoder(nn.Module):
             every output stride: ``[32, 64, 128, 256, 512]`` becomes monodepth's six-level
             ``[16, 32, ..., 512]`` on a six-level (output stride 64) pyramid.
         use_skips: concatenate encoder levels (U-Net skips).
+        head_sigmoid_start: ``None`` (monodepth2: the heads start near ``σ = 0.5``) or ``σ0``
+            in (0, 1): every head's bias is shifted by ``logit(σ0)`` after the usual
+            initialisation (no extra random draw), so the heads start near ``σ0`` and the depth
+            ``1 / (a σ + b)`` near ``1 / (a σ0 + b)``. A named departure: with ``σ = 0.5`` the
+            depth floor ``min_depth`` is only a factor 2 below the initial depth, and a
+            monocular scale that stays near its start pins the near field there (issue 17).
     """
 
     def __init__(
@@ -68,6 +75,7 @@ class DepthDecoder(nn.Module):
         upsample_mode: str = "nearest",
         channels: Sequence[int] = DECODER_CHANNELS,
         use_skips: bool = True,
+        head_sigmoid_start: float | None = None,
     ):
         super().__init__()
         in_channels, channels = [int(c) for c in in_channels], [int(c) for c in channels]
@@ -87,6 +95,8 @@ class DepthDecoder(nn.Module):
             )
         if num_output_channels < 1:
             raise ValueError(f"num_output_channels must be at least 1, got {num_output_channels}.")
+        if head_sigmoid_start is not None and not 0.0 < head_sigmoid_start < 1.0:
+            raise ValueError(f"head_sigmoid_start must lie in (0, 1), got {head_sigmoid_start}.")
         self.in_channels = in_channels
         self.channels = channels
         self.num_scales = num_scales
@@ -103,6 +113,8 @@ class DepthDecoder(nn.Module):
         self.heads = nn.ModuleList(
             Conv3x3(channels[s], num_output_channels) for s in range(num_scales)
         )
+        if head_sigmoid_start is not None:
+            shift_head_biases(self.heads, head_sigmoid_start)
 
     def _upsample(self, x: Tensor, size: torch.Size | None) -> Tensor:
         align = False if self.upsample_mode == "bilinear" else None
@@ -146,6 +158,19 @@ class DepthDecoder(nn.Module):
             return torch.sigmoid(self.heads[s](x.float()))
 
 
+def shift_head_biases(heads: nn.Module, sigmoid_start: float) -> int:
+    """Add ``logit(sigmoid_start)`` to the bias of every conv in ``heads``; returns how many.
+
+    A head whose input contributes ``z`` then gives ``σ(z + logit(σ0))``, i.e. ``σ0`` at ``z = 0``.
+    """
+    shift = math.log(sigmoid_start / (1.0 - sigmoid_start))
+    convs = [m for m in heads.modules() if isinstance(m, nn.Conv2d) and m.bias is not None]
+    with torch.no_grad():
+        for conv in convs:
+            conv.bias.add_(shift)
+    return len(convs)
+
+
 @register_decoder("unet")
 def unet(
     in_channels: list[int],
@@ -154,8 +179,10 @@ def unet(
     upsample_mode: str = "nearest",
     channels: Sequence[int] = DECODER_CHANNELS,
     use_skips: bool = True,
+    head_sigmoid_start: float | None = None,
 ) -> DepthDecoder:
     """Builder for :class:`DepthDecoder` (config ``model.decoder: unet``, args in ``model.decoder_args``)."""
     return DepthDecoder(
-        in_channels, num_scales, num_output_channels, upsample_mode, channels, use_skips
+        in_channels, num_scales, num_output_channels, upsample_mode, channels, use_skips,
+        head_sigmoid_start,
     )
