@@ -21,17 +21,22 @@ _spec = importlib.util.spec_from_file_location("endo_pose_probe", ROOT / "benchm
 probe = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(probe)
 
-#: sha256 of ``EndoscopyScene(seed, 12)._poses`` and of ``render(2, 24, 32)["rgb"]`` of
-#: ``EndoscopyScene(5, 4)``, computed with the renderer before ``rotation_scale`` existed
+#: sha256 of ``EndoscopyScene(seed, 12)._poses`` rounded to 1e-6 (``_rounded``), computed with
+#: the renderer before ``rotation_scale`` existed. Rounded, because numpy's sin / cos kernels
+#: differ in the last bits between AVX2 and AVX-512 machines; a rendered image's bits differ
+#: more, so the render is compared with itself at ``rotation_scale=1`` on the same machine.
 POSES_SHA = {
-    0: "b15529a8f9f438f690739b7e95647adf0664d0bf75b7b936f8f10094c93239dd",
-    5: "caacca56cce56f9af5e07bf0e8c42bc1bbd6e764660b00f86ed9ce7c72018017",
+    0: "eff1a5923cbf1f1ab4888da188196f3c02784e58579efe197ee4ca1316a63f59",
+    5: "8e06ca8eda8b3d43610137db9c956d08fe6235894ed71a1ab0f195df8b986020",
 }
-RGB_SHA = "67186651ce99b73b310a7b968ab802b0e3578c62b9fa0b20d8a0ebbea87aa951"
 
 
 def _sha(a: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
+def _rounded(poses: np.ndarray) -> np.ndarray:
+    return np.round(poses, 6) + 0.0  # + 0.0 turns -0.0 into 0.0
 
 
 def _per_frame_angle(scene: EndoscopyScene) -> np.ndarray:
@@ -41,12 +46,20 @@ def _per_frame_angle(scene: EndoscopyScene) -> np.ndarray:
 
 @pytest.mark.parametrize("seed", sorted(POSES_SHA))
 def test_default_rotation_scale_is_the_original_renderer_bit_for_bit(seed):
-    assert _sha(EndoscopyScene(seed, 12)._poses) == POSES_SHA[seed]
-    assert _sha(EndoscopyScene(seed, 12, rotation_scale=1.0)._poses) == POSES_SHA[seed]
+    default = EndoscopyScene(seed, 12)._poses
+    assert _sha(_rounded(default)) == POSES_SHA[seed]
+    np.testing.assert_array_equal(EndoscopyScene(seed, 12, rotation_scale=1.0)._poses, default)
 
 
-def test_default_render_is_the_original_bit_for_bit():
-    assert _sha(EndoscopyScene(5, 4).render(2, height=24, width=32)["rgb"].numpy()) == RGB_SHA
+def test_default_render_is_rotation_scale_one_bit_for_bit():
+    default = EndoscopyScene(5, 4).render(2, height=24, width=32)
+    explicit = EndoscopyScene(5, 4, rotation_scale=1.0).render(2, height=24, width=32)
+    for key in ("rgb", "depth"):
+        np.testing.assert_array_equal(default[key].numpy(), explicit[key].numpy())
+    assert not np.array_equal(  # and the option reaches the render
+        EndoscopyScene(5, 4, rotation_scale=0.25).render(2, height=24, width=32)["rgb"].numpy(),
+        default["rgb"].numpy(),
+    )
 
 
 @pytest.mark.parametrize("seed", [0, 3, 4])
