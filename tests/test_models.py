@@ -137,7 +137,11 @@ def test_multi_image_first_conv_is_repeated_and_divided(resnet18_file):
     # two copies of one frame give the single-frame features
     x = torch.rand(1, 3, H, W)
     with torch.no_grad():
-        assert torch.allclose(double(torch.cat([x, x], 1))[-1], single(x)[-1], atol=1e-5)
+        # fp32 summation over 6 channels of w/2 instead of 3 of w: ~1e-6 of the activations' scale
+        # (up to ~25 here; 1.9e-5 measured on an AVX2 EPYC)
+        double_out, single_out = double(torch.cat([x, x], 1))[-1], single(x)[-1]
+        atol = 1e-5 * single_out.abs().max().item()
+        torch.testing.assert_close(double_out, single_out, rtol=1e-5, atol=atol)
 
 
 def test_weights_file_errors_name_the_file(tmp_path):
