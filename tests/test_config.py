@@ -87,7 +87,7 @@ ALL_FIELDS = "(fields: automask_start_epoch, automasking, name, pose_encoder, po
         ("objective.lambdas=[1,2,3]", f"'objective.lambdas', which is not a field of the monocular objective {ALL_FIELDS}"),
         ("objective.name=mono", "'objective.name' is 'mono'; choose one of supervised, stereo, monocular, endoscopic"),
         ("model.decoder_args.bogus=1", "'model.decoder_args.bogus', which is not an argument of decoder 'unet' "
-                                       "(fields: channels, num_output_channels, upsample_mode, use_skips)"),
+                                       "(fields: channels, head_sigmoid_start, num_output_channels, upsample_mode, use_skips)"),
         ("model.decoder_args.num_scales=3", "'model.decoder_args.num_scales', which is not an argument of decoder"),
         ("model.encoder_args={output_strid: 16}", "'model.encoder_args.output_strid', which is not an argument of "
                                                   "encoder 'resnet18' (fields: num_input_images, output_stride)"),
