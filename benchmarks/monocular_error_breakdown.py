@@ -125,10 +125,11 @@ def drive_index(sequence: str) -> int:
 
 class MovingMasks:
     """The renderer's ``moving`` mask of a frame of a ``depthstream synth --scene driving``
-    tree, re-rendered from ``sequence_seeds(seed, i + 1)[i]`` (the synth command's seeds)."""
+    tree, re-rendered from ``sequence_seeds(seed, i + 1)[i]`` (the synth command's seeds) with the
+    tree's ``speed`` (``synth --speed``; None: the default)."""
 
-    def __init__(self, seed: int, frames: int) -> None:
-        self.seed, self.frames, self._scenes, self._masks = seed, frames, {}, {}
+    def __init__(self, seed: int, frames: int, speed: float | None = None) -> None:
+        self.seed, self.frames, self.speed, self._scenes, self._masks = seed, frames, speed, {}, {}
 
     def __call__(self, sequence: str, frame: int, gt: np.ndarray) -> np.ndarray:
         """``(H, W)`` bool at ``gt``'s size; refuses a render whose depth is not the GT's."""
@@ -143,13 +144,14 @@ class MovingMasks:
 
         i = drive_index(sequence)
         if i not in self._scenes:
-            self._scenes[i] = build_scene("driving", sequence_seeds(self.seed, i + 1)[i], self.frames)
+            self._scenes[i] = build_scene("driving", sequence_seeds(self.seed, i + 1)[i], self.frames,
+                                          speed=self.speed)
         out = self._scenes[i].render(frame, "left", gt.shape[0], gt.shape[1], lighting=False)
         depth = out["depth"].cpu().numpy()
         ok = gt > 0
         if np.abs(np.where(ok, depth, 0) - gt)[ok].max(initial=0.0) > 0.01:
             raise ValueError(f"the re-rendered depth of {sequence} frame {frame} is not the tree's GT: "
-                             "give the --seed and --frames the tree was rendered with.")
+                             "give the --seed, --frames and --speed the tree was rendered with.")
         return out["moving"].cpu().numpy().astype(bool)
 
 
@@ -208,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--split-dir", type=Path, default=None, help="folder of <split>_files.txt")
     parser.add_argument("--seed", type=int, default=0, help="the tree's synth --seed (moving-car masks)")
     parser.add_argument("--frames", type=int, default=32, help="the tree's synth --frames")
+    parser.add_argument("--speed", type=float, default=None, help="the tree's synth --speed (default: synth's)")
     parser.add_argument("--no-moving", action="store_true", help="skip the moving-car partition")
     parser.add_argument("--border", type=float, default=0.1, help="border width, fraction of the image width")
     parser.add_argument("--out", type=Path, default=None, help="write the tables as JSON here")
@@ -218,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     from depthstream.inference.predictor import DepthPredictor
 
     predictor = DepthPredictor.from_checkpoint(args.checkpoint, device="cpu", backend="torch")
-    moving = None if args.no_moving else MovingMasks(args.seed, args.frames)
+    moving = None if args.no_moving else MovingMasks(args.seed, args.frames, args.speed)
     model, ratios = breakdown(_at_network_size(predictor.predict, predictor.input_size), args.data,
                               args.split_dir, moving, args.border, floor=predictor.model.min_depth)
     layout = open_layout("kitti_raw", args.data, depth_source="proj_depth", split_dir=args.split_dir)

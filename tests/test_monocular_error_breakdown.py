@@ -80,3 +80,17 @@ def test_moving_masks_are_rerendered_from_the_trees_seeds(tmp_path):
     assert mask.shape == gt.shape and mask.dtype == bool
     with pytest.raises(ValueError, match="not the tree's GT"):
         bd.MovingMasks(seed=1, frames=3)(entry.sequence, entry.frame, gt)
+
+
+def test_moving_masks_follow_the_trees_speed(tmp_path):
+    from depthstream.data.formats import open_layout
+    from depthstream.data.synth import synthesize
+
+    synthesize(scene="driving", out=tmp_path, sequences=1, frames=3, height=24, width=64, seed=0,
+               velodyne=False, gray=False, speed=0.5)
+    layout = open_layout("kitti_raw", tmp_path, depth_source="proj_depth")
+    entry = next(e for e in layout.split("test") if e.frame > 0)  # frame 0 is the same at any speed
+    gt = layout.depth(entry.sequence, entry.frame, entry.side)
+    assert bd.MovingMasks(seed=0, frames=3, speed=0.5)(entry.sequence, entry.frame, gt).shape == gt.shape
+    with pytest.raises(ValueError, match="--speed"):
+        bd.MovingMasks(seed=0, frames=3)(entry.sequence, entry.frame, gt)

@@ -114,7 +114,7 @@ class DepthDecoder(nn.Module):
             Conv3x3(channels[s], num_output_channels) for s in range(num_scales)
         )
         if head_sigmoid_start is not None:
-            shift_head_biases(self.heads, head_sigmoid_start)
+            _shift_head_biases(self.heads, head_sigmoid_start)
 
     def _upsample(self, x: Tensor, size: torch.Size | None) -> Tensor:
         align = False if self.upsample_mode == "bilinear" else None
@@ -158,17 +158,16 @@ class DepthDecoder(nn.Module):
             return torch.sigmoid(self.heads[s](x.float()))
 
 
-def shift_head_biases(heads: nn.Module, sigmoid_start: float) -> int:
-    """Add ``logit(sigmoid_start)`` to the bias of every conv in ``heads``; returns how many.
+def _shift_head_biases(heads: nn.Module, sigmoid_start: float) -> None:
+    """Add ``logit(sigmoid_start)`` to the bias of every conv in ``heads``.
 
     A head whose input contributes ``z`` then gives ``σ(z + logit(σ0))``, i.e. ``σ0`` at ``z = 0``.
     """
     shift = math.log(sigmoid_start / (1.0 - sigmoid_start))
-    convs = [m for m in heads.modules() if isinstance(m, nn.Conv2d) and m.bias is not None]
     with torch.no_grad():
-        for conv in convs:
-            conv.bias.add_(shift)
-    return len(convs)
+        for conv in heads.modules():
+            if isinstance(conv, nn.Conv2d) and conv.bias is not None:
+                conv.bias.add_(shift)
 
 
 @register_decoder("unet")
